@@ -1,0 +1,91 @@
+"""Every default of scenemotion, in one place, as frozen dataclasses.
+
+The CLI, tasks and flows pass these objects around rather than loose keyword arguments. Each has a
+stable `digest()` that enters the cache key of the stage it configures: two configs with the same
+field values have the same digest on every machine.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from scenemotion.digest import sha256_json
+from scenemotion.errors import ConfigError
+
+UpAxis = Literal["z", "y"]
+
+
+@dataclass(frozen=True)
+class _Config:
+    """Base: `digest()` over the class name, a schema version and every field."""
+
+    #: bump when the meaning of a field or the output of the stage changes for the same values
+    SCHEMA_VERSION = 1
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def digest(self) -> str:
+        payload = {"config": type(self).__name__, "schema": self.SCHEMA_VERSION, **self.to_dict()}
+        return sha256_json(payload)[:16]
+
+    def replace(self, **changes: Any) -> "_Config":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class PreprocessConfig(_Config):
+    """Scene preprocessing: SDF grid, floor and walkability maps, BPS features.
+
+    Distances in metres. The grid is axis-aligned in the z-up world frame.
+    """
+
+    up: UpAxis = "z"  #: up axis of the input file; y-up inputs are rotated to z-up on load
+    voxel_m: float = 0.05  #: SDF voxel edge; also the cell size of every 2-D map
+    pad_m: float = 0.25  #: grid padding past the scene's bounding box on every side
+    body_radius_m: float = 0.2  #: radius of the vertical cylinder that stands for a body
+    body_height_m: float = 1.7  #: height of that cylinder above the floor
+    step_m: float = 0.1  #: the cylinder starts this far above the floor (thresholds, rugs)
+    floor_tolerance_m: float = 0.05  #: ground within this of the floor level counts as floor
+    surface_top_m: float = 1.6  #: the surface-height map looks down from this height above the floor
+    bps_points: int = 1024  #: basis points per BPS feature (the paper uses 10^4; see README)
+    bps_stride_m: float = 0.2  #: BPS features at every cell of this stride that has ground below
+    bps_radius_m: float = 1.0  #: half-edge of the 2 x 2 x 2 m crop, mapped onto the unit sphere
+    bps_center_height_m: float = 1.0  #: crop centre above the floor
+    bps_seed: int = 0  #: seed of the fixed basis point set
+
+    def __post_init__(self) -> None:
+        if self.up not in ("z", "y"):
+            raise ConfigError(f"PreprocessConfig.up={self.up!r}: use 'z' or 'y'")
+        positive = ("voxel_m", "body_radius_m", "body_height_m", "bps_stride_m", "bps_radius_m")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"PreprocessConfig.{name}={getattr(self, name)!r}: must be > 0")
+        if self.pad_m < 0 or self.step_m < 0:
+            raise ConfigError("PreprocessConfig.pad_m and step_m must be >= 0")
+        if self.step_m >= self.body_height_m:
+            raise ConfigError("PreprocessConfig.step_m must be below body_height_m")
+        if self.bps_points < 1:
+            raise ConfigError(f"PreprocessConfig.bps_points={self.bps_points}: must be >= 1")
+        if self.voxel_m > 0.5:
+            raise ConfigError(f"PreprocessConfig.voxel_m={self.voxel_m}: at most 0.5 m, or walls vanish")
+
+
+@dataclass(frozen=True)
+class RoomConfig(_Config):
+    """Procedural furnished rooms (`scenemotion make-room`)."""
+
+    wall_height_m: float = 2.6
+    wall_thickness_m: float = 0.1
+    floor_thickness_m: float = 0.1
+    door_width_m: float = 0.9  #: apartments: the door between the two rooms
+    door_height_m: float = 2.05
+    clearance_m: float = 0.6  #: free floor kept in front of seats, beds and around tables
+    max_faces_per_item: int = 2500  #: furniture meshes are decimated to this many faces
+    library: str = "BlendSwap-CC-0"  #: which Sweet Home 3D library to draw furniture from
+
+
+DEFAULT_PREPROCESS = PreprocessConfig()
+DEFAULT_ROOM = RoomConfig()

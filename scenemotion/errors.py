@@ -1,0 +1,65 @@
+"""Errors raised for bad input anywhere in scenemotion.
+
+Every exception names the input that is wrong and says what to do about it, in one line, so the
+CLI can print it as-is and a collection run can record it against the room that failed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class ScenemotionError(Exception):
+    """Base class: a problem with the user's input or environment, not a bug in scenemotion."""
+
+    exit_code: int = 2
+
+
+class SceneError(ScenemotionError):
+    """A scene mesh (or its semantics sidecar) cannot be used."""
+
+    def __init__(self, path: str | Path, problem: str, fix: str) -> None:
+        self.path = str(path)
+        self.problem = problem
+        self.fix = fix
+        super().__init__(f"{self.path}: {problem}; {fix}")
+
+
+class SceneNotFoundError(SceneError):
+    """The scene file does not exist."""
+
+
+class UnreadableSceneError(SceneError):
+    """The file exists but no mesh could be parsed from it."""
+
+
+class EmptySceneError(SceneError):
+    """The file parsed but holds no triangles."""
+
+
+class NonFiniteSceneError(SceneError):
+    """Vertices contain NaN or infinity."""
+
+
+class SceneScaleError(SceneError):
+    """The scene's extent is implausible for a room: most likely wrong units or a wrong up axis."""
+
+
+class NoFloorError(SceneError):
+    """No horizontal, upward-facing surface large enough to stand on was found."""
+
+
+class SemanticsError(SceneError):
+    """The `<scene>.labels.json` sidecar is malformed or does not match the mesh."""
+
+
+class ConfigError(ScenemotionError):
+    """A configuration value is out of range or of the wrong kind."""
+
+
+class CacheCorruptError(ScenemotionError):
+    """A cache entry failed its integrity check. Callers rebuild it; users rarely see this."""
+
+
+class FurnitureLibraryError(ScenemotionError):
+    """A furniture library (Sweet Home 3D `.sh3f`) is missing or unreadable."""

@@ -1,0 +1,1 @@
+"""Storage: atomic writes, parquet tensors, and the content-addressed scene cache."""

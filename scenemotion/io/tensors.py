@@ -1,0 +1,36 @@
+"""Numpy arrays as Arrow `fixed_shape_tensor` columns, written to parquet as the project stores grids.
+
+zstd compression, dictionary encoding off and byte_stream_split on: measured here to give the best
+size/speed for smooth float grids (SDFs, height maps).
+"""
+
+from __future__ import annotations
+
+from typing import Any, BinaryIO
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+PARQUET_OPTIONS: dict[str, Any] = {"compression": "zstd", "use_dictionary": False, "use_byte_stream_split": True}
+
+
+def tensor_array(batch: np.ndarray) -> pa.ExtensionArray:
+    """A `fixed_shape_tensor` array whose rows are `batch[0], batch[1], ...` (shape (N, *cell))."""
+    batch = np.ascontiguousarray(batch)
+    cell = batch.shape[1:]
+    size = int(np.prod(cell)) if cell else 1
+    storage = pa.FixedSizeListArray.from_arrays(pa.array(batch.reshape(-1)), size)
+    return pa.ExtensionArray.from_storage(pa.fixed_shape_tensor(pa.from_numpy_dtype(batch.dtype), list(cell)), storage)
+
+
+def tensor_column(table: pa.Table, name: str) -> np.ndarray:
+    """The column `name` of a table of `fixed_shape_tensor` rows, as one array (N, *cell)."""
+    column = table.column(name).combine_chunks()
+    if not isinstance(column.type, pa.FixedShapeTensorType):
+        raise TypeError(f"column {name!r} is {column.type}, not a fixed_shape_tensor")
+    return column.to_numpy_ndarray()
+
+
+def write_parquet(table: pa.Table, sink: str | BinaryIO) -> None:
+    pq.write_table(table, sink, **PARQUET_OPTIONS)
