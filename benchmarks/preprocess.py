@@ -1,0 +1,132 @@
+"""Preprocessing speed and SDF sign quality, side by side with the raw libraries, in one run.
+
+For the shipped sample rooms and one ≥150k-face room, prints per room: the time of each
+preprocessing step, the raw open3d distance + libigl winding-number SDF on the same grid, the
+open3d ray-parity SDF, the sign errors of both against the exact winding number (libigl
+`winding_number`, no approximation) on sampled voxels, and the peak memory of the preprocessing
+process. Each measurement runs in a fresh process so that peak RSS is that of one job.
+
+    .venv/bin/python benchmarks/preprocess.py [--samples 3000] [--big-faces 150000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def build_big_room(out_dir: Path, min_faces: int) -> Path:
+    """An apartment with full-resolution furniture, subdivided until it has at least `min_faces` faces."""
+    import trimesh
+
+    from scenemotion.config import RoomConfig
+    from scenemotion.datasets.rooms import make_room
+
+    files = make_room("apartment", 11, out_dir, RoomConfig(max_faces_per_item=40000))
+    mesh = trimesh.load(files.mesh, process=False)
+    while len(mesh.faces) < min_faces:
+        mesh = mesh.subdivide()
+    path = out_dir / f"apartment_{len(mesh.faces) // 1000}k.ply"
+    mesh.export(path)
+    return path
+
+
+def run_preprocess(path: str, cache: str, queue: mp.Queue) -> None:
+    from scenemotion.geometry import preprocess_scene
+
+    result = preprocess_scene(path, cache_root=cache)
+    queue.put({"timings": result.timings_s, "grid": result.grid_shape,
+               "walkable_m2": result.floor.walkable_area_m2,
+               "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
+
+
+def run_baselines(path: str, n_samples: int, queue: mp.Queue) -> None:
+    import igl
+    import open3d as o3d
+
+    from scenemotion.config import DEFAULT_PREPROCESS as cfg
+    from scenemotion.geometry import GridSpec, load_scene
+    from scenemotion.geometry.sdf import raycasting_scene
+
+    scene = load_scene(path)
+    points = GridSpec.around(scene.bounds, cfg.voxel_m, cfg.pad_m).points()
+    V, F = scene.vertices, scene.faces
+    rc = raycasting_scene(V, F)
+    t0 = time.perf_counter()
+    dist = rc.compute_distance(o3d.core.Tensor(points)).numpy()
+    wn = igl.fast_winding_number(V.astype(np.float64), F.astype(np.int64), points.astype(np.float64))
+    raw_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    parity = rc.compute_signed_distance(o3d.core.Tensor(points)).numpy()
+    parity_s = time.perf_counter() - t0
+    fwn_inside = wn > 0.5
+    parity_inside = parity < 0
+
+    # reference: the exact generalized winding number on sampled voxels, half of them near surfaces
+    rng = np.random.default_rng(0)
+    near = np.flatnonzero(dist < 0.15)
+    pick = np.concatenate([rng.choice(len(points), n_samples // 2, replace=False),
+                           rng.choice(near, min(len(near), n_samples // 2), replace=False)])
+    exact_inside = igl.winding_number(V.astype(np.float64), F.astype(np.int64), points[pick].astype(np.float64)) > 0.5
+    queue.put({"raw_s": raw_s, "parity_s": parity_s, "faces": len(F), "points": len(points),
+               "fwn_err": int((fwn_inside[pick] != exact_inside).sum()),
+               "parity_err": int((parity_inside[pick] != exact_inside).sum()), "checked": len(pick),
+               "disagree_grid": int((fwn_inside != parity_inside).sum())})
+
+
+def in_fresh_process(target, *args) -> dict:
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=target, args=(*args, queue))
+    proc.start()
+    out = queue.get()
+    proc.join()
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=3000, help="voxels checked against the exact winding number")
+    parser.add_argument("--big-faces", type=int, default=150_000, help="face count of the large room")
+    parser.add_argument("--skip-big", action="store_true")
+    args = parser.parse_args()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp_path = Path(tmp)
+        rooms = sorted((REPO / "data" / "scenes").glob("*.ply"))
+        if not args.skip_big:
+            rooms.append(build_big_room(tmp_path, args.big_faces))
+        rows = []
+        for room in rooms:
+            ours = in_fresh_process(run_preprocess, str(room), str(tmp_path / "cache"))
+            base = in_fresh_process(run_baselines, str(room), args.samples)
+            rows.append((room.stem, ours, base))
+            print(f"measured {room.stem}", file=sys.stderr)
+
+    steps = ("load", "distance", "sign", "floor", "bps", "write")
+    header = ["room", "faces", "grid points", *steps, "total", "raw o3d+igl SDF", "total / raw",
+              "parity SDF", "sign errors fwn / parity (of N)", "fwn≠parity voxels", "peak RSS MB"]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for name, ours, base in rows:
+        t = ours["timings"]
+        total = sum(t.values())
+        cells = [name, f"{base['faces']:,}", f"{base['points']:,}", *(f"{t.get(s, 0):.2f}" for s in steps),
+                 f"{total:.2f}", f"{base['raw_s']:.2f}", f"{total / base['raw_s']:.2f}", f"{base['parity_s']:.2f}",
+                 f"{base['fwn_err']} / {base['parity_err']} ({base['checked']})", f"{base['disagree_grid']:,}",
+                 f"{ours['peak_rss_mb']:.0f}"]
+        print("| " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
