@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
+ON_SURFACE_M = 1e-3
 sys.path.insert(0, str(REPO))
 
 
@@ -72,16 +73,19 @@ def run_baselines(path: str, n_samples: int, queue: mp.Queue) -> None:
     fwn_inside = wn > 0.5
     parity_inside = parity < 0
 
-    # reference: the exact generalized winding number on sampled voxels, half of them near surfaces
+    # reference: the exact generalized winding number on sampled voxels, half of them near surfaces.
+    # Voxels lying on a surface (distance < 1 mm: grid samples on axis-aligned walls and floors) are
+    # left out: the winding number jumps there and either sign is right for a distance of zero.
     rng = np.random.default_rng(0)
-    near = np.flatnonzero(dist < 0.15)
-    pick = np.concatenate([rng.choice(len(points), n_samples // 2, replace=False),
+    off_surface = dist >= ON_SURFACE_M
+    near = np.flatnonzero(off_surface & (dist < 0.15))
+    pick = np.concatenate([rng.choice(np.flatnonzero(off_surface), n_samples // 2, replace=False),
                            rng.choice(near, min(len(near), n_samples // 2), replace=False)])
     exact_inside = igl.winding_number(V.astype(np.float64), F.astype(np.int64), points[pick].astype(np.float64)) > 0.5
     queue.put({"raw_s": raw_s, "parity_s": parity_s, "faces": len(F), "points": len(points),
                "fwn_err": int((fwn_inside[pick] != exact_inside).sum()),
                "parity_err": int((parity_inside[pick] != exact_inside).sum()), "checked": len(pick),
-               "disagree_grid": int((fwn_inside != parity_inside).sum())})
+               "disagree_grid": int(((fwn_inside != parity_inside) & off_surface).sum())})
 
 
 def in_fresh_process(target, *args) -> dict:
@@ -115,7 +119,7 @@ def main() -> None:
 
     steps = ("load", "distance", "sign", "floor", "bps", "write")
     header = ["room", "faces", "grid points", *steps, "total", "raw o3d+igl SDF", "total / raw",
-              "parity SDF", "sign errors fwn / parity (of N)", "fwn≠parity voxels", "peak RSS MB"]
+              "parity SDF", "sign errors fwn / parity (of N)", "fwn≠parity voxels off-surface", "peak RSS MB"]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     for name, ours, base in rows:
