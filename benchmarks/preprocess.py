@@ -6,7 +6,7 @@ open3d ray-parity SDF, the sign errors of both against the exact winding number 
 `winding_number`, no approximation) on sampled voxels, and the peak memory of the preprocessing
 process. Each measurement runs in a fresh process so that peak RSS is that of one job.
 
-    .venv/bin/python benchmarks/preprocess.py [--samples 3000] [--big-faces 150000]
+    .venv/bin/python benchmarks/preprocess.py [--samples 3000] [--big-faces 150000] [--repeat 2]
 """
 
 from __future__ import annotations
@@ -103,6 +103,8 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=3000, help="voxels checked against the exact winding number")
     parser.add_argument("--big-faces", type=int, default=150_000, help="face count of the large room")
     parser.add_argument("--skip-big", action="store_true")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="measure each room this many times, alternating ours and the baselines; keep the fastest")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -112,8 +114,13 @@ def main() -> None:
             rooms.append(build_big_room(tmp_path, args.big_faces))
         rows = []
         for room in rooms:
-            ours = in_fresh_process(run_preprocess, str(room), str(tmp_path / "cache"))
-            base = in_fresh_process(run_baselines, str(room), args.samples)
+            runs = []
+            for k in range(args.repeat):  # alternate, so that a noisy neighbour hurts both sides alike
+                ours = in_fresh_process(run_preprocess, str(room), str(tmp_path / f"cache{k}"))
+                base = in_fresh_process(run_baselines, str(room), args.samples)
+                runs.append((ours, base))
+            ours = min((r[0] for r in runs), key=lambda o: sum(o["timings"].values()))
+            base = min((r[1] for r in runs), key=lambda b: b["raw_s"])
             rows.append((room.stem, ours, base))
             print(f"measured {room.stem}", file=sys.stderr)
 

@@ -12,7 +12,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-PARQUET_OPTIONS: dict[str, Any] = {"compression": "zstd", "use_dictionary": False, "use_byte_stream_split": True}
+PARQUET_OPTIONS: dict[str, Any] = {"compression": "zstd", "use_dictionary": False}
 
 
 def tensor_array(batch: np.ndarray) -> pa.ExtensionArray:
@@ -32,5 +32,15 @@ def tensor_column(table: pa.Table, name: str) -> np.ndarray:
     return column.to_numpy_ndarray()
 
 
+def _numeric(t: pa.DataType) -> bool:
+    if isinstance(t, pa.ExtensionType):
+        t = t.storage_type
+    if pa.types.is_fixed_size_list(t) or pa.types.is_list(t):
+        return _numeric(t.value_type)
+    return pa.types.is_floating(t) or pa.types.is_int32(t) or pa.types.is_int64(t)
+
+
 def write_parquet(table: pa.Table, sink: str | BinaryIO) -> None:
-    pq.write_table(table, sink, **PARQUET_OPTIONS)
+    """Write with the project's options; byte_stream_split on every float/int32/int64 column (strings cannot)."""
+    split = [f.name for f in table.schema if _numeric(f.type)]
+    pq.write_table(table, sink, use_byte_stream_split=split or False, **PARQUET_OPTIONS)
