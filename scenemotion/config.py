@@ -89,3 +89,64 @@ class RoomConfig(_Config):
 
 DEFAULT_PREPROCESS = PreprocessConfig()
 DEFAULT_ROOM = RoomConfig()
+
+
+@dataclass(frozen=True)
+class BodyConfig(_Config):
+    """The body model every stage uses: Anny by default, SMPL-X from the user's own licensed files.
+
+    `topology` is the mesh for scoring, training and optimisation, `export_topology` the one written
+    with `--export-vertices`. The phenotype fields are Anny's shape parameters in [0, 1]: Anny's own
+    defaults (0.5) except `age`, which Anny's 0.5 puts at a 13-year-old. data/body/ ships this shape.
+    """
+
+    name: str = "anny"  #: "anny" or "smplx"
+    topology: str = "lowres"  #: "lowres" (Anny notoes_collapse10pc, 1229 vertices) or "full" (13718)
+    export_topology: str = "full"
+    gender: float = 0.5  #: 0 male, 1 female
+    age: float = 0.7857  #: ≈ 30 years by Anny's calibration (0.77 ↔ 18 y, 0.83 ↔ 64 y)
+    muscle: float = 0.5
+    weight: float = 0.5
+    height: float = 0.5
+    proportions: float = 0.5
+    smplx_model_path: str = ""  #: SMPL-X only: SMPLX_<GENDER>.npz or the folder holding it
+    smplx_gender: str = "neutral"
+
+    def __post_init__(self) -> None:
+        for name in ("topology", "export_topology"):
+            if getattr(self, name) not in ("lowres", "full"):
+                raise ConfigError(f"BodyConfig.{name}={getattr(self, name)!r}: use 'lowres' or 'full'")
+        for name, value in self.phenotype().items():
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(f"BodyConfig.{name}={value!r}: Anny phenotype values lie in [0, 1]")
+        if self.name == "smplx" and not self.smplx_model_path:
+            raise ConfigError("BodyConfig.name='smplx' needs smplx_model_path (your SMPL-X .npz or its folder)")
+
+    def phenotype(self) -> dict[str, float]:
+        """Anny phenotype parameters by name."""
+        return {k: float(getattr(self, k)) for k in ("gender", "age", "muscle", "weight", "height", "proportions")}
+
+
+DEFAULT_BODY = BodyConfig()
+
+
+@dataclass(frozen=True)
+class CorpusConfig(_Config):
+    """The procedural training corpus (`scenemotion corpus build`)."""
+
+    rooms: int = 6  #: procedural rooms, kinds cycling through `kinds`
+    minutes_per_room: float = 3.0
+    episode_s: float = 60.0  #: one continuous sequence lasts about this long
+    test_fraction: float = 0.25  #: share of rooms held out (always rooms with a bed or sofa)
+    seed: int = 0
+    fps: float = 30.0
+    kinds: tuple[str, ...] = ("living", "bedroom", "apartment", "dining", "office")
+
+    def __post_init__(self) -> None:
+        if self.rooms < 1 or self.minutes_per_room <= 0 or self.episode_s <= 0:
+            raise ConfigError("CorpusConfig: rooms >= 1, minutes_per_room > 0 and episode_s > 0")
+        if not 0 < self.test_fraction < 1:
+            raise ConfigError(f"CorpusConfig.test_fraction={self.test_fraction}: must lie in (0, 1)")
+
+
+DEFAULT_CORPUS = CorpusConfig()

@@ -63,3 +63,30 @@ class CacheCorruptError(ScenemotionError):
 
 class FurnitureLibraryError(ScenemotionError):
     """A furniture library (Sweet Home 3D `.sh3f`) is missing or unreadable."""
+
+
+class BodyModelError(ScenemotionError):
+    """A body model cannot be loaded: unknown name or topology, missing or corrupt model files."""
+
+
+class UnknownBodyModelError(BodyModelError):
+    """The requested body model or topology is not one scenemotion knows; the message lists those it does."""
+
+    def __init__(self, what: str, name: str, known: tuple[str, ...] | list[str]) -> None:
+        self.name = name
+        self.known = tuple(known)
+        super().__init__(f"unknown body {what} {name!r}; use one of: {', '.join(self.known)}")
+
+
+class BodyInputError(ScenemotionError):
+    """Pose code, global orientation or translation tensors of the wrong shape for the body model."""
+
+
+class MotionFileError(ScenemotionError):
+    """A motion file (BVH, a PROX fitting, a mocap folder) is missing, malformed or unusable."""
+
+    def __init__(self, path: str | Path, problem: str, fix: str) -> None:
+        self.path = str(path)
+        self.problem = problem
+        self.fix = fix
+        super().__init__(f"{self.path}: {problem}; {fix}")
