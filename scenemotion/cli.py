@@ -17,7 +17,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from scenemotion.config import DEFAULT_PREPROCESS, UpAxis
+from scenemotion.config import DEFAULT_CORPUS, DEFAULT_PREPROCESS, UpAxis
 from scenemotion.errors import ScenemotionError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -116,6 +116,41 @@ def make_room_command(
     if files.used_primitives:
         err_console.print("[yellow]note:[/] furniture built from primitives (sweethome3d-furniture not found)")
     console.print(f"mesh       {files.mesh}\nsemantics  {files.labels}\nfurniture  {files.furniture}")
+
+
+corpus_app = typer.Typer(add_completion=False, no_args_is_help=True, help="The training corpus.")
+app.add_typer(corpus_app, name="corpus")
+
+
+@corpus_app.command("build")
+@_user_errors
+def corpus_build(
+    rooms: int = typer.Option(DEFAULT_CORPUS.rooms, "--rooms", help="Procedural rooms to build and fill."),
+    seed: int = typer.Option(DEFAULT_CORPUS.seed, "--seed", help="Seed of every random choice."),
+    out: Path = typer.Option(Path("corpus"), "--out", help="Output folder (replaced)."),
+    minutes: float = typer.Option(DEFAULT_CORPUS.minutes_per_room, "--minutes", help="Minutes of motion per room."),
+    cache: str = typer.Option(None, "--cache", help="Scene cache root (default: OUT/cache)."),
+) -> None:
+    """Build the corpus: rooms, people moving in them (30 fps, labelled), parquet split by room."""
+    from scenemotion.datasets.corpus.build import build_corpus
+
+    config = DEFAULT_CORPUS.replace(rooms=rooms, seed=seed, minutes_per_room=minutes)
+    with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TimeElapsedColumn(), console=err_console, disable=not err_console.is_terminal) as progress:
+        task = progress.add_task("rooms", total=rooms)
+
+        def on_progress(room: str, done: int, total: int) -> None:
+            progress.update(task, description=f"room {room}", completed=done, total=total)
+
+        report = build_corpus(config, out, cache_root=cache, on_progress=on_progress)
+    manifest = report.manifest
+    console.print(f"corpus     {out} ({manifest['frames']} frames at {manifest['fps']:g} fps, "
+                  f"{manifest['frames'] / manifest['fps'] / 60:.1f} min)")
+    for split, counts in manifest["label_counts"].items():
+        rooms_of = [r["room_id"] for r in manifest["rooms"] if r["split"] == split]
+        console.print(f"{split:<6} rooms {', '.join(rooms_of)}")
+        console.print("       " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    console.print("time       " + ", ".join(f"{k} {v:.1f} s" for k, v in report.timings_s.items()))
 
 
 def _up_axis(value: str) -> UpAxis:

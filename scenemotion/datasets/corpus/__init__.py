@@ -1,0 +1,1 @@
+"""The training corpus: people moving in the procedural rooms (procedural + CMU mocap), stored as parquet."""

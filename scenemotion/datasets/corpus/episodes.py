@@ -1,0 +1,299 @@
+"""Episodes of a person in a room: walk to a spot, sit / lie / squat / stand there, get up, walk on.
+
+One episode is a continuous motion at `fps` with a label per frame: the actions `walk`, `stand`,
+`sit`, `lie`, `squat` and the transitions `stand_to_sit`, `sit_to_stand`, `stand_to_lie`,
+`lie_to_sit`, `stand_to_squat`, `squat_to_stand`. Interactions happen at the room's furniture (from
+its `<room>.furniture.json`): seats (chairs, sofas, bed edges), beds and sofas to lie on, and free
+floor. Every choice comes from the episode's generator.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from scenemotion.datasets.corpus.gait import RigGeometry, walk
+from scenemotion.datasets.corpus.kinematics import slerp_rotations, smoothstep, yaw_matrix
+from scenemotion.datasets.corpus.paths import NoPathError, corpus_path, nearest_walkable, walkable_components
+from scenemotion.datasets.corpus.placement import Placement, Poser, place
+from scenemotion.datasets.corpus.poses import (
+    axis_rotation,
+    lie_pose,
+    lying_orientation,
+    sit_pose,
+    squat_pose,
+    stand_pose,
+)
+from scenemotion.datasets.rooms import FurnitureItem, FurnitureLayout
+from scenemotion.geometry.preprocessed import PreprocessedScene
+
+log = logging.getLogger(__name__)
+
+ACTIONS = ("walk", "stand", "sit", "lie", "squat")
+TRANSITIONS = ("stand_to_sit", "sit_to_stand", "stand_to_lie", "lie_to_sit", "stand_to_squat", "squat_to_stand")
+LABELS = ACTIONS + TRANSITIONS
+#: how often each activity is chosen when it is available in the room
+ACTIVITY_WEIGHTS = {"sit": 0.35, "lie": 0.2, "squat": 0.2, "stand": 0.25}
+APPROACH_M = 0.35  #: standing spot this far in front of a seat's or bed's edge
+
+
+@dataclass
+class State:
+    """One frame: local rotations (N, 3, 3), root rotation (3, 3), root position (3,)."""
+
+    local: np.ndarray
+    root: np.ndarray
+    transl: np.ndarray
+
+
+@dataclass
+class Track:
+    """Frames appended so far: local (T, N, 3, 3), root (T, 3, 3), transl (T, 3), labels (T,)."""
+
+    local: list[np.ndarray] = field(default_factory=list)
+    root: list[np.ndarray] = field(default_factory=list)
+    transl: list[np.ndarray] = field(default_factory=list)
+    labels: list[str] = field(default_factory=list)
+
+    def add(self, local: np.ndarray, root: np.ndarray, transl: np.ndarray, label: str) -> None:
+        self.local.append(local)
+        self.root.append(root)
+        self.transl.append(transl)
+        self.labels.extend([label] * len(local))
+
+    @property
+    def last(self) -> State:
+        return State(self.local[-1][-1], self.root[-1][-1], self.transl[-1][-1])
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.labels)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return (np.concatenate(self.local), np.concatenate(self.root), np.concatenate(self.transl),
+                np.array(self.labels))
+
+
+def blend(a: State, b: State, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`n` frames easing from a to b (a excluded, b included): per-bone slerp, root slerp, smooth position."""
+    t = smoothstep(np.arange(1, n + 1) / n)
+    local = slerp_rotations(a.local, b.local, t)
+    root = slerp_rotations(a.root[None], b.root[None], t)[:, 0]
+    transl = a.transl[None] + t[:, None] * (b.transl - a.transl)[None]
+    return local, root, transl
+
+
+def hold(state: State, n: int, rng: np.random.Generator, bone_names: tuple[str, ...],
+         fps: float = 30.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`n` frames of a held pose with slow breathing and head motion (a degree or two)."""
+    local = np.repeat(state.local[None], n, axis=0)
+    t = np.arange(n) / fps
+    names = bone_names
+    breathe = 1.2 * np.sin(2 * np.pi * t / rng.uniform(3.0, 5.0) + rng.uniform(0, 2 * np.pi))
+    look = 3.0 * np.sin(2 * np.pi * t / rng.uniform(4.0, 8.0) + rng.uniform(0, 2 * np.pi))
+    i_spine, i_neck = names.index("spine02"), names.index("neck02")
+    for f in range(n):
+        local[f, i_spine] = axis_rotation("x", breathe[f]) @ local[f, i_spine]
+        local[f, i_neck] = axis_rotation("z", look[f]) @ local[f, i_neck]
+    return local, np.repeat(state.root[None], n, axis=0), np.repeat(state.transl[None], n, axis=0)
+
+
+class RoomEpisodes:
+    """Generates episodes in one preprocessed room with its furniture layout."""
+
+    def __init__(self, pre: PreprocessedScene, layout: FurnitureLayout, poser: Poser, fps: float = 30.0,
+                 body_radius_m: float = 0.2) -> None:
+        self.pre, self.layout, self.poser, self.fps = pre, layout, poser, fps
+        self.floor = pre.floor
+        self.floor_z = pre.floor.floor_z
+        self.body_radius_m = body_radius_m
+        self.rig = RigGeometry.from_joints(poser.joint_names, poser.rest_joints)
+        self.components = walkable_components(self.floor)
+        self.main_component = np.bincount(self.components.reshape(-1))[1:].argmax() + 1
+        self.seats = [i for i in layout.items if i.label in ("chair", "sofa", "bed") and i.surface_height_m]
+        self.beds = [i for i in layout.items if i.label in ("bed", "sofa") and i.surface_height_m]
+
+    # ---- where --------------------------------------------------------------------------
+
+    def _walkable_near(self, xy: np.ndarray, within_m: float = 0.45) -> np.ndarray | None:
+        cell = nearest_walkable(self.floor, xy, self.components == self.main_component)
+        centre = self.floor.center_of(cell)
+        return centre if np.linalg.norm(centre - xy) <= within_m else None
+
+    def random_floor_spot(self, rng: np.random.Generator) -> np.ndarray:
+        cells = np.argwhere(self.components == self.main_component)
+        return self.floor.center_of(cells[rng.integers(len(cells))])
+
+    def seat_site(self, item: FurnitureItem, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
+        """(seat point xy, facing direction, yaw) for sitting on `item`; bed edges face out of a long side."""
+        c, f = np.asarray(item.center), np.asarray(item.front)
+        w, d, _ = item.size_m
+        lateral = np.array([f[1], -f[0]])  # along the item's width (perpendicular to its front)
+        if item.label == "bed":
+            side = lateral if rng.random() < 0.5 else -lateral
+            along = rng.uniform(-0.2, 0.2) * d
+            point = c + side * (w / 2 - 0.25) + f * along
+            return point, side, float(np.arctan2(side[0], -side[1]))
+        spread = 0.3 * max(w - 0.6, 0.0) if item.label == "sofa" else 0.0
+        point = c + lateral * rng.uniform(-spread, spread) - f * 0.1 * d
+        return point, f, float(item.yaw_rad)
+
+    # ---- what ---------------------------------------------------------------------------
+
+    def _place_sit(self, item: FurnitureItem, rng: np.random.Generator) -> tuple[Placement, np.ndarray, np.ndarray] | None:
+        for _ in range(4):
+            point, facing, yaw = self.seat_site(item, rng)
+            pose = sit_pose(self.poser.bone_names, rng, seat_height_m=float(item.surface_height_m))
+            placed = place(self.poser, pose.rotations, yaw_matrix(yaw), "buttocks", point,
+                           self.floor_z + float(item.surface_height_m), self.pre.sdf, search_dir=facing)
+            if placed is not None:
+                return placed, pose.rotations, facing
+        return None
+
+    def _place_lie(self, item: FurnitureItem, rng: np.random.Generator) -> tuple[Placement, np.ndarray] | None:
+        c, f = np.asarray(item.center), np.asarray(item.front)
+        for _ in range(4):
+            side = bool(rng.random() < 0.4)
+            pose = lie_pose(self.poser.bone_names, rng, side=side)
+            if item.label == "bed":
+                yaw, search = float(item.yaw_rad), f  # head towards the headboard, slide towards the foot
+                point = c + f * rng.uniform(0.0, 0.1) * item.size_m[1]
+            else:  # sofa: along its width, head at either arm, away from the backrest
+                yaw = float(item.yaw_rad) + (np.pi / 2 if rng.random() < 0.5 else -np.pi / 2)
+                search, point = f, c + f * 0.05 * item.size_m[1]
+            root = yaw_matrix(yaw) @ lying_orientation(side, left_side_down=bool(rng.random() < 0.5))
+            placed = place(self.poser, pose.rotations, root, "lowest", point,
+                           self.floor_z + float(item.surface_height_m), self.pre.sdf, search_dir=search)
+            if placed is not None:
+                return placed, pose.rotations
+        return None
+
+    def _stand_at(self, xy: np.ndarray, yaw: float, rng: np.random.Generator, squat: bool = False) -> State | None:
+        pose = (squat_pose if squat else stand_pose)(self.poser.bone_names, rng)
+        placed = place(self.poser, pose.rotations, yaw_matrix(yaw), "soles", xy, self.floor_z, self.pre.sdf)
+        return None if placed is None else State(pose.rotations, placed.root, placed.transl)
+
+    # ---- how ----------------------------------------------------------------------------
+
+    def _seconds(self, rng: np.random.Generator, lo: float, hi: float) -> int:
+        return max(2, int(round(rng.uniform(lo, hi) * self.fps)))
+
+    def _walk_to(self, track: Track, xy: np.ndarray, rng: np.random.Generator) -> None:
+        start = track.last
+        here = start.transl[:2]
+        if np.linalg.norm(xy - here) < 0.3:
+            return
+        path = corpus_path(self.floor, here, xy, self.body_radius_m, rng)
+        yaw = float(np.arctan2(-start.root[0, 1], start.root[0, 0]))
+        w = walk(path, self.floor_z, yaw, self.poser.bone_names, self.rig, rng, fps=self.fps)
+        first = State(w.local[0], w.root[0], w.transl[0])
+        track.add(*blend(start, first, 8), "stand")
+        track.add(w.local[1:], w.root[1:], w.transl[1:], "walk")
+
+    def _stand_up_to(self, track: Track, xy: np.ndarray, yaw: float, rng: np.random.Generator, label: str) -> bool:
+        stand = self._stand_at(xy, yaw, rng)
+        if stand is None:
+            return False
+        track.add(*blend(track.last, stand, self._seconds(rng, 0.9, 1.3)), label)
+        return True
+
+    def _transition_to(self, track: Track, target: State, label: str, rng: np.random.Generator,
+                       seconds: tuple[float, float]) -> None:
+        """Blend from the last frame into `target` (slerp turns the short way round)."""
+        track.add(*blend(track.last, target, self._seconds(rng, *seconds)), label)
+
+    def activity(self, track: Track, kind: str, rng: np.random.Generator) -> bool:
+        """Append one activity (walk there, do it, get back up). False when it could not be placed."""
+        if kind == "sit" and self.seats:
+            item = self.seats[rng.integers(len(self.seats))]
+            placed = self._place_sit(item, rng)
+            if placed is None:
+                return False
+            placement, local, facing = placed
+            approach = self._walkable_near(placement.transl[:2] + facing * APPROACH_M)
+            if approach is None:
+                return False
+            yaw = float(np.arctan2(facing[0], -facing[1]))
+            self._walk_to(track, approach, rng)
+            if not self._stand_up_to(track, approach, yaw, rng, "stand"):
+                return False
+            sit = State(local, placement.root, placement.transl)
+            self._transition_to(track, sit, "stand_to_sit", rng, (1.0, 1.4))
+            track.add(*hold(sit, self._seconds(rng, 2.0, 6.0), rng, self.poser.bone_names, self.fps), "sit")
+            return self._stand_up_to(track, approach, yaw, rng, "sit_to_stand")
+        if kind == "lie" and self.beds:
+            item = self.beds[rng.integers(len(self.beds))]
+            lying = self._place_lie(item, rng)
+            sitting = self._place_sit(item, rng) if lying is not None else None
+            if lying is None or sitting is None:
+                return False
+            (lie_placement, lie_local), (sit_placement, sit_local, facing) = lying, sitting
+            approach = self._walkable_near(sit_placement.transl[:2] + facing * APPROACH_M)
+            if approach is None:
+                return False
+            yaw = float(np.arctan2(facing[0], -facing[1]))
+            self._walk_to(track, approach, rng)
+            if not self._stand_up_to(track, approach, yaw, rng, "stand"):
+                return False
+            lie = State(lie_local, lie_placement.root, lie_placement.transl)
+            self._transition_to(track, lie, "stand_to_lie", rng, (1.4, 2.0))
+            track.add(*hold(lie, self._seconds(rng, 3.0, 8.0), rng, self.poser.bone_names, self.fps), "lie")
+            sit = State(sit_local, sit_placement.root, sit_placement.transl)
+            self._transition_to(track, sit, "lie_to_sit", rng, (1.3, 1.8))
+            track.add(*hold(sit, self._seconds(rng, 0.7, 1.5), rng, self.poser.bone_names, self.fps), "sit")
+            return self._stand_up_to(track, approach, yaw, rng, "sit_to_stand")
+        if kind in ("squat", "stand"):
+            spot = self.random_floor_spot(rng)
+            yaw = float(rng.uniform(-np.pi, np.pi))
+            self._walk_to(track, spot, rng)
+            if not self._stand_up_to(track, spot, yaw, rng, "stand"):
+                return False
+            if kind == "stand":
+                track.add(*hold(track.last, self._seconds(rng, 1.0, 3.0), rng, self.poser.bone_names, self.fps), "stand")
+                return True
+            squat = self._stand_at(spot, yaw, rng, squat=True)
+            if squat is None:
+                return False
+            self._transition_to(track, squat, "stand_to_squat", rng, (0.8, 1.2))
+            track.add(*hold(squat, self._seconds(rng, 1.5, 4.0), rng, self.poser.bone_names, self.fps), "squat")
+            return self._stand_up_to(track, spot, yaw, rng, "squat_to_stand")
+        return False
+
+    def episode(self, rng: np.random.Generator, duration_s: float) -> Track:
+        """A continuous episode of about `duration_s` seconds, starting standing at a random spot."""
+        track = Track()
+        start = None
+        while start is None:
+            start = self._stand_at(self.random_floor_spot(rng), float(rng.uniform(-np.pi, np.pi)), rng)
+        track.add(*hold(start, self._seconds(rng, 0.5, 1.5), rng, self.poser.bone_names, self.fps), "stand")
+        kinds = [k for k in ACTIVITY_WEIGHTS if (k != "sit" or self.seats) and (k != "lie" or self.beds)]
+        weights = np.array([ACTIVITY_WEIGHTS[k] for k in kinds])
+        failures = 0
+        # every available activity once (even past `duration_s`), in a random order, then drawn by weight
+        queue = [kinds[i] for i in rng.permutation(len(kinds))]
+        while (queue or track.n_frames < duration_s * self.fps) and failures < 20:
+            from_queue = bool(queue)
+            kind = queue.pop(0) if queue else kinds[rng.choice(len(kinds), p=weights / weights.sum())]
+            checkpoint = _checkpoint(track)
+            try:
+                done = self.activity(track, kind, rng)
+            except NoPathError:
+                done = False
+            if not done:
+                log.debug("%s: could not do %r, trying another activity", self.layout.kind, kind)
+                _rollback(track, checkpoint)
+                failures += 1
+                if from_queue:
+                    queue.append(kind)  # try it again later, from wherever the person is then
+        return track
+
+
+def _checkpoint(track: Track) -> tuple[int, int]:
+    return len(track.local), len(track.labels)
+
+
+def _rollback(track: Track, checkpoint: tuple[int, int]) -> None:
+    chunks, frames = checkpoint
+    del track.local[chunks:], track.root[chunks:], track.transl[chunks:], track.labels[frames:]

@@ -1,0 +1,178 @@
+"""The procedural corpus: physically valid frames, every action in both splits, split by room, deterministic.
+
+One small corpus (3 rooms x 0.5 min) is built once for the module; checks recompute the body mesh
+from the stored pose code, orientation and translation, so they test what consumers will read.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from scenemotion.body import load_body
+from scenemotion.config import CorpusConfig
+from scenemotion.datasets.corpus.build import build_corpus
+from scenemotion.datasets.corpus.store import load_corpus, read_manifest
+from scenemotion.datasets.rooms import load_furniture
+from scenemotion.geometry import preprocess_scene
+
+SMALL = CorpusConfig(rooms=3, minutes_per_room=0.5, episode_s=30.0, seed=0)
+CORE = ("walk", "stand", "sit", "lie", "squat")
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    root = tmp_path_factory.mktemp("corpus")
+    cache = root / "cache"
+    report = build_corpus(SMALL, root / "a", cache_root=cache)
+    return root, cache, report
+
+
+@pytest.fixture(scope="module")
+def corpus(built):
+    root, _, _ = built
+    return load_corpus(root / "a")
+
+
+@pytest.fixture(scope="module")
+def body():
+    return load_body("anny", "lowres")
+
+
+@pytest.fixture(scope="module")
+def meshes(corpus, body, built):
+    """Vertices (T, V, 3) of every stored frame, recomputed from the stored pose."""
+    with torch.no_grad():
+        out = body(torch.tensor(corpus.pose), torch.tensor(corpus.global_orient), torch.tensor(corpus.transl))
+    return out.vertices.numpy(), out.joints.numpy()
+
+
+@pytest.fixture(scope="module")
+def scenes(built, corpus):
+    root, cache, _ = built
+    out = {}
+    for room in np.unique(corpus.room_id):
+        pre = preprocess_scene(root / "a" / "rooms" / f"{room}.ply", cache_root=cache)
+        out[room] = (pre, load_furniture(root / "a" / "rooms" / f"{room}.furniture.json"))
+    return out
+
+
+def _frames_of(corpus, action):
+    return np.flatnonzero(corpus.action == action)
+
+
+def _inside_footprint(xy, items):
+    from shapely.geometry import Point, Polygon
+
+    return any(Polygon(i.footprint).contains(Point(*xy)) for i in items)
+
+
+def test_stored_joints_match_the_body_posed_from_the_stored_pose(corpus, meshes):
+    _, joints = meshes
+    assert np.abs(joints - corpus.joints).max() < 1e-5
+
+
+def test_sit_frames_rest_buttocks_on_a_seat_without_penetrating(corpus, meshes, scenes, body):
+    verts, joints = meshes
+    buttocks = body.parts["buttocks"].numpy()
+    sit = _frames_of(corpus, "sit")
+    assert len(sit) > 60
+    for room in np.unique(corpus.room_id[sit]):
+        pre, layout = scenes[room]
+        frames = sit[corpus.room_id[sit] == room]
+        sdf = pre.sdf.query(verts[frames])
+        assert sdf.min() > -0.02 - 1e-4, f"{room}: a sit frame penetrates {-sdf.min():.3f} m"
+        gap = np.abs(sdf[:, buttocks]).min(axis=1)
+        assert gap.max() <= 0.03 + 1e-4, f"{room}: buttocks {gap.max():.3f} m from the seat"
+        seats = [i for i in layout.items if i.label in ("chair", "sofa", "bed")]
+        assert all(_inside_footprint(joints[f, 0, :2], seats) for f in frames[::10])
+
+
+def test_walk_frames_keep_a_foot_on_the_floor_and_stance_feet_do_not_slide(corpus, meshes, scenes, body):
+    verts, _ = meshes
+    feet = [body.parts["left_foot"].numpy(), body.parts["right_foot"].numpy()]
+    walk = _frames_of(corpus, "walk")
+    assert len(walk) > 300
+    floor = np.array([scenes[r][0].floor.floor_z for r in corpus.room_id[walk]])
+    heights = np.stack([verts[walk][:, f, 2].min(axis=1) - floor for f in feet], axis=1)  # (W, 2)
+    assert heights.min(axis=1).max() <= 0.03
+    # stance: a foot within 1 cm of the floor in consecutive frames of one sequence; it may move < 2 cm per step
+    for k, f in enumerate(feet):
+        centre = verts[walk][:, f, :2].mean(axis=1)
+        planted = heights[:, k] < 0.01
+        start = 0
+        worst = 0.0
+        seq = corpus.sequence_id[walk]
+        frame = corpus.frame[walk]
+        for i in range(1, len(walk) + 1):
+            broken = i == len(walk) or not planted[i] or seq[i] != seq[i - 1] or frame[i] != frame[i - 1] + 1
+            if broken:
+                run = np.flatnonzero(planted[start:i]) + start
+                if len(run) > 1:
+                    worst = max(worst, float(np.linalg.norm(centre[run] - centre[run[0]], axis=1).max()))
+                start = i
+        assert worst < 0.02, f"a stance foot slid {worst:.3f} m"
+
+
+def test_no_joint_moves_faster_than_5_m_per_s(corpus, meshes):
+    _, joints = meshes
+    fps = corpus.meta["fps"]
+    same = (corpus.sequence_id[1:] == corpus.sequence_id[:-1]) & (corpus.frame[1:] == corpus.frame[:-1] + 1)
+    speed = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(axis=1) * fps
+    assert speed[same].max() < 5.0
+
+
+def test_lie_frames_have_a_horizontal_torso_on_a_bed_or_sofa(corpus, meshes, scenes, body):
+    _, joints = meshes
+    names = list(body.joint_names)
+    pelvis, neck = names.index("root"), names.index("neck01")
+    lie = _frames_of(corpus, "lie")
+    assert len(lie) > 60
+    torso = joints[lie, neck] - joints[lie, pelvis]
+    elevation = np.degrees(np.arcsin(np.abs(torso[:, 2]) / np.linalg.norm(torso, axis=1)))
+    assert elevation.max() < 30.0
+    for room in np.unique(corpus.room_id[lie]):
+        _, layout = scenes[room]
+        beds = [i for i in layout.items if i.label in ("bed", "sofa")]
+        frames = lie[corpus.room_id[lie] == room]
+        assert all(_inside_footprint(joints[f, pelvis, :2], beds) for f in frames[::10])
+
+
+def test_every_action_is_in_train_and_test_and_no_room_is_in_both(corpus):
+    for split in ("train", "test"):
+        actions = set(corpus.action[corpus.split == split])
+        assert set(CORE) <= actions, (split, set(CORE) - actions)
+    assert not set(corpus.room_id[corpus.split == "train"]) & set(corpus.room_id[corpus.split == "test"])
+
+
+def test_the_same_seed_gives_an_identical_corpus_and_another_seed_does_not(built, tmp_path):
+    root, cache, report = built
+    again = build_corpus(SMALL, tmp_path / "b", cache_root=cache)
+    assert again.manifest == report.manifest
+    for f in sorted((root / "a" / "frames").rglob("*.parquet")):
+        twin = tmp_path / "b" / f.relative_to(root / "a")
+        assert twin.read_bytes() == f.read_bytes(), f.name
+
+
+
+def test_another_seed_gives_other_motion_in_the_same_room(built, scenes, body):
+    from scenemotion.datasets.corpus.build import plan_rooms, room_frames
+    from scenemotion.datasets.corpus.placement import Poser
+
+    plan = plan_rooms(SMALL)[0]
+    pre, layout = scenes[plan.room_id]
+    short = SMALL.replace(minutes_per_room=0.1)
+    a = room_frames(pre, layout, Poser(body), plan, short)
+    b = room_frames(pre, layout, Poser(body), plan, short.replace(seed=7))
+    n = min(len(a.transl), len(b.transl))
+    assert np.abs(a.transl[:n] - b.transl[:n]).max() > 0.5
+
+
+def test_manifest_counts_match_the_stored_frames(built, corpus):
+    root, _, _ = built
+    manifest = read_manifest(root / "a")
+    assert manifest["frames"] == len(corpus)
+    for split in ("train", "test"):
+        labels, counts = np.unique(corpus.action[corpus.split == split], return_counts=True)
+        assert manifest["label_counts"][split] == dict(zip(labels.tolist(), counts.tolist()))
