@@ -9,7 +9,7 @@ OUT    ?= out
 
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: setup demo test test-slow test-all bench rooms clean
+.PHONY: setup demo test test-slow test-all bench rooms corpus clean
 
 setup: $(STAMP)
 
@@ -34,7 +34,13 @@ test-all: setup
 	$(PY) -m pytest -m "slow or not slow"
 
 bench: setup
-	$(PY) benchmarks/preprocess.py
+	$(PY) benchmarks/preprocess.py --repeat 2
+	$(PY) benchmarks/body.py
+	$(PY) benchmarks/corpus.py
+
+# the default training corpus (6 rooms x 3 min); the tests build a much smaller one themselves
+corpus: setup
+	$(VENV)/bin/scenemotion corpus build --out corpus --cache $(CACHE)
 
 rooms: setup
 	$(PY) scripts/make_sample_rooms.py

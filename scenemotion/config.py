@@ -141,6 +141,9 @@ class CorpusConfig(_Config):
     seed: int = 0
     fps: float = 30.0
     kinds: tuple[str, ...] = ("living", "bedroom", "apartment", "dining", "office")
+    mocap: bool = True  #: add the CMU clips (train split) when their folder exists
+    mocap_folder: str = "/usr/share/assimp/models/BVH"  #: Debian package assimp-testmodels
+    max_joint_speed_mps: float = 5.0  #: mocap frames faster than this are cut out
 
     def __post_init__(self) -> None:
         if self.rooms < 1 or self.minutes_per_room <= 0 or self.episode_s <= 0:
@@ -150,3 +153,68 @@ class CorpusConfig(_Config):
 
 
 DEFAULT_CORPUS = CorpusConfig()
+
+
+@dataclass(frozen=True)
+class AnchorConfig(_Config):
+    """Stage 1, human-scene interaction anchors (`scenemotion anchors`, paper §3.2 and supplement).
+
+    Candidates: the contact point of the pose on a grid of `candidate_stride_m` × `yaws` headings.
+    Heights: the floor for standing actions, seat / bed tops from the surface-height map for sit / lie
+    (within the `*_band_m` heights above the floor). Score (lower is better, POSA-like): contact
+    distance of the action's contact part + penetration of the body + semantic mismatch of the contact
+    part + the same-action penalty S; the anchor is drawn among the `top_k` best with the seed.
+    """
+
+    candidate_stride_m: float = 0.1  #: translation candidates: grid step of the contact point
+    yaws: int = 8  #: orientation candidates per translation, uniform about +z
+    score_vertex_stride: int = 3  #: every n-th body vertex (plus all contact vertices) enters the score
+    seat_band_m: tuple[float, float] = (0.3, 0.65)  #: "sit": surface heights above the floor that are seats
+    lie_band_m: tuple[float, float] = (0.25, 0.75)  #: "lie": surface heights that are beds / sofa seats
+    contact_gap_m: float = 0.005  #: the contact part's lowest vertex is put this far above the surface
+    w_contact: float = 1.0  #: weight of the mean |SDF| of the contact vertices (metres)
+    w_penetration: float = 4.0  #: weight of the mean penetration depth over scored vertices (metres)
+    w_semantic: float = 0.05  #: weight of the share of contact vertices touching a wrong label
+    max_penetration_m: float = 0.01  #: candidates whose mean penetration exceeds this are invalid
+    same_action_penalty: bool = True  #: the paper's S
+    w_same_action: float = 0.2  #: height of S's Gaussian bump at an anchor of the same action
+    same_action_radius_m: float = 0.5  #: its standard deviation
+    top_k: int = 10  #: sample among this many best candidates ...
+    temperature: float = 0.01  #: ... with probabilities softmax(-score / temperature)
+    refiner: bool = True  #: the paper's R (Place Refiner offsets)
+    optimize: bool = True  #: L-BFGS anchor optimisation
+    opt_iterations: int = 10  #: L-BFGS iterations (paper: 10)
+    opt_lr: float = 0.2  #: L-BFGS step scale (paper: 1e-3 with POSA's setup; see README)
+    w_opt_contact: float = 1.0
+    w_opt_penetration: float = 10.0
+    w_opt_pose_reg: float = 0.05
+    w_opt_orient_reg: float = 0.05
+    w_opt_transl_reg: float = 1.0
+    checkpoint_dir: str = "data/checkpoints"  #: where `anchor_pose_cvae.pt` and `anchor_place_refiner.pt` live
+
+    def __post_init__(self) -> None:
+        if not self.candidate_stride_m > 0 or self.yaws < 1 or self.score_vertex_stride < 1:
+            raise ConfigError("AnchorConfig: candidate_stride_m > 0, yaws >= 1, score_vertex_stride >= 1")
+        if self.top_k < 1 or not self.temperature > 0:
+            raise ConfigError("AnchorConfig: top_k >= 1 and temperature > 0")
+        for name in ("seat_band_m", "lie_band_m"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo < hi:
+                raise ConfigError(f"AnchorConfig.{name}={getattr(self, name)!r}: need 0 <= low < high")
+        if self.opt_iterations < 0:
+            raise ConfigError("AnchorConfig.opt_iterations must be >= 0")
+
+
+DEFAULT_ANCHORS = AnchorConfig()
+
+
+@dataclass(frozen=True)
+class AnchorTrainConfig(_Config):
+    """Training of the anchor models (pose CVAE and Place Refiner) on the corpus's train split."""
+
+    steps: int = 3000  #: Adam steps per model
+    batch: int = 256
+    lr: float = 1e-3
+    kl_weight: float = 1e-2  #: weight of the KL term against the (normalised) reconstruction
+    refiner_frames_per_action: int = 1500  #: corpus frames per action drawn for the Place Refiner
+    seed: int = 0

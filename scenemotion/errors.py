@@ -90,3 +90,32 @@ class MotionFileError(ScenemotionError):
         self.problem = problem
         self.fix = fix
         super().__init__(f"{self.path}: {problem}; {fix}")
+
+
+class UnknownActionError(ScenemotionError):
+    """An anchor action is not one the anchor models know; the message lists those they do."""
+
+    def __init__(self, action: str, known: tuple[str, ...] | list[str]) -> None:
+        self.action = action
+        self.known = tuple(known)
+        super().__init__(f"unknown action {action!r}; use one of: {', '.join(self.known)}")
+
+
+class NoPlacementError(ScenemotionError):
+    """The scene has no valid place for an action (no seat for "sit", no bed or sofa for "lie")."""
+
+    def __init__(self, action: str, scene: str, problem: str) -> None:
+        self.action = action
+        self.scene = scene
+        super().__init__(f"{scene}: no valid place for action {action!r} ({problem}); "
+                         f"drop {action!r} from the actions or use a scene that affords it")
+
+
+class CheckpointError(ScenemotionError):
+    """A trained model checkpoint is missing, corrupt or does not match the code that loads it."""
+
+    def __init__(self, path: str | Path, problem: str, fix: str) -> None:
+        self.path = str(path)
+        self.problem = problem
+        self.fix = fix
+        super().__init__(f"{self.path}: {problem}; {fix}")

@@ -52,14 +52,15 @@ def meshes(corpus, body, built):
 def scenes(built, corpus):
     root, cache, _ = built
     out = {}
-    for room in np.unique(corpus.room_id):
+    for room in np.unique(corpus.room_id[corpus.source == "procedural"]):
         pre = preprocess_scene(root / "a" / "rooms" / f"{room}.ply", cache_root=cache)
         out[room] = (pre, load_furniture(root / "a" / "rooms" / f"{room}.furniture.json"))
     return out
 
 
 def _frames_of(corpus, action):
-    return np.flatnonzero(corpus.action == action)
+    """Procedural frames of `action` (mocap frames have no room to check against)."""
+    return np.flatnonzero((corpus.action == action) & (corpus.source == "procedural"))
 
 
 def _inside_footprint(xy, items):
@@ -176,3 +177,15 @@ def test_manifest_counts_match_the_stored_frames(built, corpus):
     for split in ("train", "test"):
         labels, counts = np.unique(corpus.action[corpus.split == split], return_counts=True)
         assert manifest["label_counts"][split] == dict(zip(labels.tolist(), counts.tolist()))
+
+
+def test_cmu_mocap_is_in_the_train_split_only_and_counted_in_the_manifest(built, corpus):
+    root, _, _ = built
+    manifest = read_manifest(root / "a")
+    cmu = corpus.source == "cmu"
+    if not cmu.any():
+        pytest.skip("the Debian package assimp-testmodels (CMU clips) is not installed")
+    assert set(corpus.split[cmu]) == {"train"}
+    assert set(corpus.action[cmu]) <= {"walk", "stand", "squat"}
+    assert manifest["sources"]["cmu"] == int(cmu.sum())
+    assert manifest["sources"]["procedural"] + manifest["sources"]["cmu"] == len(corpus)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import collections
 import shutil
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -24,6 +25,7 @@ from scenemotion.config import CorpusConfig, DEFAULT_PREPROCESS
 from scenemotion.datasets.corpus.episodes import LABELS, RoomEpisodes
 from scenemotion.datasets.corpus.placement import Poser
 from scenemotion.datasets.corpus.store import FORMAT, MANIFEST, FrameTable, write_room
+from scenemotion.datasets.mocap import UNLABELLED, load_cmu_clips
 from scenemotion.datasets.rooms import load_furniture, make_room
 from scenemotion.digest import sha256_file, sha256_json
 from scenemotion.errors import ConfigError
@@ -100,10 +102,20 @@ def build_corpus(config: CorpusConfig, out: str | Path, cache_root: str | Path |
         rooms_doc.append({"room_id": plan.room_id, "kind": plan.kind, "seed": plan.seed, "split": plan.split,
                           "frames": int(len(table.frames)), "mesh_sha256": sha256_file(files.mesh),
                           "used_primitives": files.used_primitives})
+    sources = {"procedural": sum(r["frames"] for r in rooms_doc)}
+    if config.mocap:
+        t0 = time.perf_counter()
+        for table in mocap_tables(poser, config):
+            write_room(out, table, meta)
+            counts["train"].update(table.actions.tolist())
+            rooms_doc.append({"room_id": table.room_id, "kind": "mocap", "seed": None, "split": "train",
+                              "frames": int(len(table.frames)), "source": table.source})
+            sources[table.source] = sources.get(table.source, 0) + int(len(table.frames))
+        timings["mocap"] = time.perf_counter() - t0
     _check_coverage(counts)
     manifest = {"format": FORMAT, "config": config.to_dict(), "config_digest": config.digest(), "fps": config.fps,
                 "rooms": rooms_doc, "label_counts": {k: dict(sorted(v.items())) for k, v in counts.items()},
-                "frames": sum(r["frames"] for r in rooms_doc), "sources": {"procedural": sum(r["frames"] for r in rooms_doc)},
+                "frames": sum(r["frames"] for r in rooms_doc), "sources": sources,
                 "body": meta["body"]}
     manifest["digest"] = sha256_json(manifest)
     write_json_atomic(out / MANIFEST, manifest)
@@ -126,15 +138,63 @@ def room_frames(pre, layout, poser: Poser, plan: RoomPlan, config: CorpusConfig)
         k += 1
     local, root, transl, labels, seq = (np.concatenate([p[i] for p in parts]) for i in range(5))
     frame = np.concatenate([np.arange(len(p[3])) for p in parts]).astype(np.int32)
-    pose = encode(torch.as_tensor(local, dtype=torch.float32))
-    orient = rotmat_to_6d(torch.as_tensor(root, dtype=torch.float32))
-    # joints and penetration of the body as consumers will pose it: from the stored float32 codes
-    verts, joints = poser.fk(decode(pose).numpy(), sixd_to_rotmat(orient).numpy(), transl.astype(np.float32))
+    pose, orient, verts, joints = stored_codes(poser, local, root, transl)
     penetration = np.maximum(-pre.sdf.query(verts).min(axis=1), 0.0)
-    pose, orient = pose.numpy(), orient.numpy()
     return FrameTable(room_id=plan.room_id, split=plan.split, source="procedural", sequence_ids=seq, frames=frame,
                       actions=labels, transl=transl, global_orient=orient, pose=pose, joints=joints,
                       max_penetration_m=penetration)
+
+
+def stored_codes(poser: Poser, local: np.ndarray, root: np.ndarray,
+                 transl: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pose code (T, D), 6D orientation (T, 6), and the vertices and joints of the body posed from them.
+
+    Joints and penetration are those of the body as consumers will pose it: from the float32 codes.
+    """
+    pose = encode(torch.as_tensor(local, dtype=torch.float32))
+    orient = rotmat_to_6d(torch.as_tensor(root, dtype=torch.float32))
+    verts, joints = poser.fk(decode(pose).numpy(), sixd_to_rotmat(orient).numpy(), transl.astype(np.float32))
+    return pose.numpy(), orient.numpy(), verts, joints
+
+
+#: mocap runs shorter than this are dropped
+MIN_MOCAP_RUN_S = 1.0
+
+
+def mocap_tables(poser: Poser, config: CorpusConfig) -> list[FrameTable]:
+    """The CMU clips as train-split tables: labelled frames only, cut into sequences at unlabelled gaps
+    and wherever a joint moves faster than `config.max_joint_speed_mps` (jumps, retargeting glitches).
+
+    Without the clips' folder (Debian package assimp-testmodels) there are none, and a warning says so.
+    """
+    folder = Path(config.mocap_folder)
+    if not folder.is_dir():
+        warnings.warn(f"{folder} not found (Debian package assimp-testmodels): the corpus has no CMU mocap")
+        return []
+    tables = []
+    for clip in load_cmu_clips(folder, poser.body, fps=config.fps):
+        pose, orient, _, joints = stored_codes(poser, clip.local, clip.root, clip.transl)
+        speed = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(axis=1) * config.fps
+        fast = np.concatenate([[False], speed > config.max_joint_speed_mps])
+        keep = (clip.labels != UNLABELLED) & ~fast
+        starts = np.flatnonzero(keep & ~np.concatenate([[False], keep[:-1]]))
+        seq, frame, index = [], [], []
+        for k, a in enumerate(starts):
+            b = a
+            while b < len(keep) and keep[b]:
+                b += 1
+            if b - a >= MIN_MOCAP_RUN_S * config.fps:
+                index.extend(range(a, b))
+                seq.extend([f"{clip.name}/{k:03d}"] * (b - a))
+                frame.extend(range(b - a))
+        if not index:
+            continue
+        idx = np.array(index)
+        tables.append(FrameTable(room_id=clip.name, split="train", source="cmu", sequence_ids=np.array(seq),
+                                 frames=np.array(frame, dtype=np.int32), actions=clip.labels[idx],
+                                 transl=clip.transl[idx], global_orient=orient[idx], pose=pose[idx],
+                                 joints=joints[idx], max_penetration_m=np.full(len(idx), np.nan)))
+    return tables
 
 
 def _check_coverage(counts: dict[str, collections.Counter]) -> None:
