@@ -15,14 +15,18 @@ class ScenemotionError(Exception):
     exit_code: int = 2
 
 
-class SceneError(ScenemotionError):
-    """A scene mesh (or its semantics sidecar) cannot be used."""
+class InputFileError(ScenemotionError):
+    """An input file cannot be used: the message is `<path>: <problem>; <fix>`."""
 
     def __init__(self, path: str | Path, problem: str, fix: str) -> None:
         self.path = str(path)
         self.problem = problem
         self.fix = fix
         super().__init__(f"{self.path}: {problem}; {fix}")
+
+
+class SceneError(InputFileError):
+    """A scene mesh (or its semantics sidecar) cannot be used."""
 
 
 class SceneNotFoundError(SceneError):
@@ -82,14 +86,8 @@ class BodyInputError(ScenemotionError):
     """Pose code, global orientation or translation tensors of the wrong shape for the body model."""
 
 
-class MotionFileError(ScenemotionError):
+class MotionFileError(InputFileError):
     """A motion file (BVH, a PROX fitting, a mocap folder) is missing, malformed or unusable."""
-
-    def __init__(self, path: str | Path, problem: str, fix: str) -> None:
-        self.path = str(path)
-        self.problem = problem
-        self.fix = fix
-        super().__init__(f"{self.path}: {problem}; {fix}")
 
 
 class UnknownActionError(ScenemotionError):

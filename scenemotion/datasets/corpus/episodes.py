@@ -204,45 +204,46 @@ class RoomEpisodes:
         """Blend from the last frame into `target` (slerp turns the short way round)."""
         track.add(*blend(track.last, target, self._seconds(rng, *seconds)), label)
 
+    def _hold(self, track: Track, state: State, seconds: tuple[float, float], label: str,
+              rng: np.random.Generator) -> None:
+        track.add(*hold(state, self._seconds(rng, *seconds), rng, self.poser.bone_names, self.fps), label)
+
+    def _arrive_facing(self, track: Track, seat: Placement, facing: np.ndarray,
+                       rng: np.random.Generator) -> tuple[np.ndarray, float] | None:
+        """Walk to the standing spot in front of a seat placement and stand there facing `facing`."""
+        approach = self._walkable_near(seat.transl[:2] + facing * APPROACH_M)
+        if approach is None:
+            return None
+        yaw = float(np.arctan2(facing[0], -facing[1]))
+        self._walk_to(track, approach, rng)
+        return (approach, yaw) if self._stand_up_to(track, approach, yaw, rng, "stand") else None
+
     def activity(self, track: Track, kind: str, rng: np.random.Generator) -> bool:
         """Append one activity (walk there, do it, get back up). False when it could not be placed."""
         if kind == "sit" and self.seats:
-            item = self.seats[rng.integers(len(self.seats))]
-            placed = self._place_sit(item, rng)
-            if placed is None:
+            placed = self._place_sit(self.seats[rng.integers(len(self.seats))], rng)
+            arrived = None if placed is None else self._arrive_facing(track, placed[0], placed[2], rng)
+            if arrived is None:
                 return False
-            placement, local, facing = placed
-            approach = self._walkable_near(placement.transl[:2] + facing * APPROACH_M)
-            if approach is None:
-                return False
-            yaw = float(np.arctan2(facing[0], -facing[1]))
-            self._walk_to(track, approach, rng)
-            if not self._stand_up_to(track, approach, yaw, rng, "stand"):
-                return False
+            (placement, local, _), (approach, yaw) = placed, arrived
             sit = State(local, placement.root, placement.transl)
             self._transition_to(track, sit, "stand_to_sit", rng, (1.0, 1.4))
-            track.add(*hold(sit, self._seconds(rng, 2.0, 6.0), rng, self.poser.bone_names, self.fps), "sit")
+            self._hold(track, sit, (2.0, 6.0), "sit", rng)
             return self._stand_up_to(track, approach, yaw, rng, "sit_to_stand")
         if kind == "lie" and self.beds:
             item = self.beds[rng.integers(len(self.beds))]
             lying = self._place_lie(item, rng)
             sitting = self._place_sit(item, rng) if lying is not None else None
-            if lying is None or sitting is None:
+            arrived = None if sitting is None else self._arrive_facing(track, sitting[0], sitting[2], rng)
+            if arrived is None:
                 return False
-            (lie_placement, lie_local), (sit_placement, sit_local, facing) = lying, sitting
-            approach = self._walkable_near(sit_placement.transl[:2] + facing * APPROACH_M)
-            if approach is None:
-                return False
-            yaw = float(np.arctan2(facing[0], -facing[1]))
-            self._walk_to(track, approach, rng)
-            if not self._stand_up_to(track, approach, yaw, rng, "stand"):
-                return False
+            (lie_placement, lie_local), (sit_placement, sit_local, _), (approach, yaw) = lying, sitting, arrived
             lie = State(lie_local, lie_placement.root, lie_placement.transl)
             self._transition_to(track, lie, "stand_to_lie", rng, (1.4, 2.0))
-            track.add(*hold(lie, self._seconds(rng, 3.0, 8.0), rng, self.poser.bone_names, self.fps), "lie")
+            self._hold(track, lie, (3.0, 8.0), "lie", rng)
             sit = State(sit_local, sit_placement.root, sit_placement.transl)
             self._transition_to(track, sit, "lie_to_sit", rng, (1.3, 1.8))
-            track.add(*hold(sit, self._seconds(rng, 0.7, 1.5), rng, self.poser.bone_names, self.fps), "sit")
+            self._hold(track, sit, (0.7, 1.5), "sit", rng)
             return self._stand_up_to(track, approach, yaw, rng, "sit_to_stand")
         if kind in ("squat", "stand"):
             spot = self.random_floor_spot(rng)
@@ -251,13 +252,13 @@ class RoomEpisodes:
             if not self._stand_up_to(track, spot, yaw, rng, "stand"):
                 return False
             if kind == "stand":
-                track.add(*hold(track.last, self._seconds(rng, 1.0, 3.0), rng, self.poser.bone_names, self.fps), "stand")
+                self._hold(track, track.last, (1.0, 3.0), "stand", rng)
                 return True
             squat = self._stand_at(spot, yaw, rng, squat=True)
             if squat is None:
                 return False
             self._transition_to(track, squat, "stand_to_squat", rng, (0.8, 1.2))
-            track.add(*hold(squat, self._seconds(rng, 1.5, 4.0), rng, self.poser.bone_names, self.fps), "squat")
+            self._hold(track, squat, (1.5, 4.0), "squat", rng)
             return self._stand_up_to(track, spot, yaw, rng, "squat_to_stand")
         return False
 
@@ -267,7 +268,7 @@ class RoomEpisodes:
         start = None
         while start is None:
             start = self._stand_at(self.random_floor_spot(rng), float(rng.uniform(-np.pi, np.pi)), rng)
-        track.add(*hold(start, self._seconds(rng, 0.5, 1.5), rng, self.poser.bone_names, self.fps), "stand")
+        self._hold(track, start, (0.5, 1.5), "stand", rng)
         kinds = [k for k in ACTIVITY_WEIGHTS if (k != "sit" or self.seats) and (k != "lie" or self.beds)]
         weights = np.array([ACTIVITY_WEIGHTS[k] for k in kinds])
         failures = 0
