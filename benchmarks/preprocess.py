@@ -1,10 +1,11 @@
 """Preprocessing speed and SDF sign quality, side by side with the raw libraries, in one run.
 
 For the shipped sample rooms and one ≥150k-face room, prints per room: the time of each
-preprocessing step, the raw open3d distance + libigl winding-number SDF on the same grid, the
-open3d ray-parity SDF, the sign errors of both against the exact winding number (libigl
-`winding_number`, no approximation) on sampled voxels, and the peak memory of the preprocessing
-process. Each measurement runs in a fresh process so that peak RSS is that of one job.
+preprocessing step, the raw open3d distance + libigl winding-number SDF on the same grid (the
+winding number at every voxel), the open3d ray-parity SDF, the sign errors of ours, of the raw
+winding number and of ray parity against the exact winding number (libigl `winding_number`, no
+approximation) on sampled voxels, the voxels (off surfaces) where our sign and the raw winding
+number's differ, and the peak memory of the preprocessing process. Each measurement runs in a fresh process so that peak RSS is that of one job.
 
     .venv/bin/python benchmarks/preprocess.py [--samples 3000] [--big-faces 150000] [--repeat 2]
 """
@@ -57,10 +58,11 @@ def run_baselines(path: str, n_samples: int, queue: mp.Queue) -> None:
 
     from scenemotion.config import DEFAULT_PREPROCESS as cfg
     from scenemotion.geometry import GridSpec, load_scene
-    from scenemotion.geometry.sdf import raycasting_scene
+    from scenemotion.geometry.sdf import inside_on_grid, raycasting_scene
 
     scene = load_scene(path)
-    points = GridSpec.around(scene.bounds, cfg.voxel_m, cfg.pad_m).points()
+    spec = GridSpec.around(scene.bounds, cfg.voxel_m, cfg.pad_m)
+    points = spec.points()
     V, F = scene.vertices, scene.faces
     rc = raycasting_scene(V, F)
     t0 = time.perf_counter()
@@ -72,6 +74,7 @@ def run_baselines(path: str, n_samples: int, queue: mp.Queue) -> None:
     parity_s = time.perf_counter() - t0
     fwn_inside = wn > 0.5
     parity_inside = parity < 0
+    ours_inside = inside_on_grid(V, F, spec, dist)  # what preprocessing uses
 
     # reference: the exact generalized winding number on sampled voxels, half of them near surfaces.
     # Voxels lying on a surface (distance < 1 mm: grid samples on axis-aligned walls and floors) are
@@ -83,6 +86,8 @@ def run_baselines(path: str, n_samples: int, queue: mp.Queue) -> None:
                            rng.choice(near, min(len(near), n_samples // 2), replace=False)])
     exact_inside = igl.winding_number(V.astype(np.float64), F.astype(np.int64), points[pick].astype(np.float64)) > 0.5
     queue.put({"raw_s": raw_s, "parity_s": parity_s, "faces": len(F), "points": len(points),
+               "ours_err": int((ours_inside[pick] != exact_inside).sum()),
+               "ours_vs_fwn": int(((ours_inside != fwn_inside) & off_surface).sum()),
                "fwn_err": int((fwn_inside[pick] != exact_inside).sum()),
                "parity_err": int((parity_inside[pick] != exact_inside).sum()), "checked": len(pick),
                "disagree_grid": int(((fwn_inside != parity_inside) & off_surface).sum())})
@@ -126,7 +131,7 @@ def main() -> None:
 
     steps = ("load", "distance", "sign", "floor", "bps", "write")
     header = ["room", "faces", "grid points", *steps, "total", "raw o3d+igl SDF", "total / raw",
-              "parity SDF", "sign errors fwn / parity (of N)", "fwn≠parity voxels off-surface", "peak RSS MB"]
+              "parity SDF", "sign errors ours / fwn / parity (of N)", "ours≠fwn voxels", "fwn≠parity voxels", "peak RSS MB"]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     for name, ours, base in rows:
@@ -134,7 +139,8 @@ def main() -> None:
         total = sum(t.values())
         cells = [name, f"{base['faces']:,}", f"{base['points']:,}", *(f"{t.get(s, 0):.2f}" for s in steps),
                  f"{total:.2f}", f"{base['raw_s']:.2f}", f"{total / base['raw_s']:.2f}", f"{base['parity_s']:.2f}",
-                 f"{base['fwn_err']} / {base['parity_err']} ({base['checked']})", f"{base['disagree_grid']:,}",
+                 f"{base['ours_err']} / {base['fwn_err']} / {base['parity_err']} ({base['checked']})",
+                 f"{base['ours_vs_fwn']:,}", f"{base['disagree_grid']:,}",
                  f"{ours['peak_rss_mb']:.0f}"]
         print("| " + " | ".join(cells) + " |")
 

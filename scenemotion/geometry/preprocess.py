@@ -22,7 +22,7 @@ from scenemotion.geometry.bps import BPSFeatures, basis_points, bps_encode
 from scenemotion.geometry.floor import FloorMaps, compute_floor_maps
 from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.geometry.scene import Scene, load_scene, scene_digest
-from scenemotion.geometry.sdf import GridSpec, SDFGrid, inside_by_winding_number, unsigned_distance_and_face
+from scenemotion.geometry.sdf import GridSpec, SDFGrid, inside_on_grid, unsigned_distance_and_face
 from scenemotion.io.scene_cache import SceneCache
 
 log = logging.getLogger(__name__)
@@ -63,9 +63,9 @@ def preprocess_scene(scene: str | Path | Scene, config: PreprocessConfig = DEFAU
     points = spec.points()
     with _timed(timings, "distance", on_step):
         dist, nearest_face = unsigned_distance_and_face(loaded.vertices, loaded.faces, points)
-    with _timed(timings, "sign", on_step):
-        inside = inside_by_winding_number(loaded.vertices, loaded.faces, points)
     del points
+    with _timed(timings, "sign", on_step):
+        inside = inside_on_grid(loaded.vertices, loaded.faces, spec, dist)
     sdf = SDFGrid(spec=spec, values=np.where(inside, -dist, dist).astype(np.float32).reshape(spec.shape),
                   nearest_face=nearest_face.reshape(spec.shape))
     del dist, inside

@@ -80,18 +80,46 @@ def unsigned_distance_and_face(vertices: np.ndarray, faces: np.ndarray,
     return dist, face
 
 
-def inside_by_winding_number(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """True where the generalized winding number exceeds 1/2, i.e. the point is inside a solid."""
-    w = igl.fast_winding_number(np.asarray(vertices, np.float64), np.asarray(faces, np.int64),
-                                np.asarray(points, np.float64))
-    return np.asarray(w) > 0.5
+#: samples whose winding number interpolated from the coarse grid lies this close to 1/2 are recomputed
+_AMBIGUOUS_W = 0.15
+
+
+def inside_on_grid(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec, dist: np.ndarray) -> np.ndarray:
+    """Winding-number inside test (N,) at every sample of `spec`, computing the winding number at ~1/3 of them.
+
+    The winding number w is evaluated at every second sample along each axis and interpolated
+    (trilinearly) to the others. That is only trusted where no surface can pass through the coarse
+    cell around a sample (unsigned distance `dist` above the cell's half-diagonal, so w is smooth
+    there) and w is clearly away from 1/2; every other sample gets its own w. The benchmark counts
+    sign errors of the result against the exact winding number.
+    """
+    from scipy.interpolate import RegularGridInterpolator
+
+    shape = spec.shape
+    coarse_idx = [np.unique(np.r_[np.arange(0, n, 2), n - 1]) for n in shape]
+    cgrid = np.stack(np.meshgrid(*[spec.origin[d] + spec.voxel_m * coarse_idx[d] for d in range(3)],
+                                 indexing="ij"), -1).reshape(-1, 3)
+    w_coarse = winding_number(vertices, faces, cgrid).reshape([len(i) for i in coarse_idx])
+    interp = RegularGridInterpolator(coarse_idx, w_coarse)
+    fine = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1).reshape(-1, 3)
+    w = interp(fine)
+    unsure = (dist <= np.sqrt(3.0) * spec.voxel_m * 1.01) | (np.abs(w - 0.5) < _AMBIGUOUS_W)
+    if unsure.any():
+        w[unsure] = winding_number(vertices, faces, spec.points()[unsure])
+    return w > 0.5
+
+
+def winding_number(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """libigl's fast generalized winding number (N,) of the mesh at points (N, 3)."""
+    return np.asarray(igl.fast_winding_number(np.asarray(vertices, np.float64), np.asarray(faces, np.int64),
+                                              np.asarray(points, np.float64)))
 
 
 def compute_sdf(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec) -> SDFGrid:
     """The scene's SDF sampled on `spec` (exact distance, winding-number sign)."""
     points = spec.points()
     dist, face = unsigned_distance_and_face(vertices, faces, points)
-    inside = inside_by_winding_number(vertices, faces, points)
+    inside = inside_on_grid(vertices, faces, spec, dist)
     sdf = np.where(inside, -dist, dist).astype(np.float32)
     return SDFGrid(spec=spec, values=sdf.reshape(spec.shape), nearest_face=face.reshape(spec.shape))
 
