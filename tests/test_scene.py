@@ -127,3 +127,13 @@ def test_cli_prints_one_line_exits_2_and_writes_no_cache_entry_for_each_bad_inpu
         assert len(lines) == 1 and lines[0].startswith("error:") and words in lines[0], (name, run.stderr)
         assert "Traceback" not in run.stderr
     assert not (cache / "scenes").exists() or not any((cache / "scenes").rglob("manifest.json"))
+
+
+def test_cli_reports_a_scene_without_a_floor_in_one_line_and_caches_nothing(tmp_path):
+    ball = write([trimesh.creation.icosphere(subdivisions=3, radius=1.0)], tmp_path / "ball.ply")
+    cache = tmp_path / "cache"
+    run = subprocess.run([*CLI, "preprocess", str(ball), "--cache", str(cache), "--voxel", "0.1"],
+                         capture_output=True, text=True)
+    lines = [line for line in run.stderr.splitlines() if line.strip()]
+    assert run.returncode == 2 and len(lines) == 1 and "ball.ply" in lines[0] and "--up y" in lines[0]
+    assert not list(cache.rglob("manifest.json")) and not list(cache.rglob("*.parquet"))
