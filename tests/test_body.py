@@ -206,6 +206,8 @@ def test_shipped_data_is_small():
 
 @pytest.mark.slow
 def test_a_non_default_phenotype_is_built_with_anny_and_cached(tmp_path: Path, monkeypatch):
+    pytest.importorskip("anny", reason="building a non-default body needs the optional `anny` extra "
+                                       "(pip install -e '.[anny]')")
     repo_cache = Path(__file__).resolve().parents[1] / ".cache" / "anny"
     if repo_cache.exists():
         monkeypatch.setenv("ANNY_CACHE_DIR", str(repo_cache))
