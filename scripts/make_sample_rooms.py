@@ -13,7 +13,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from scenemotion.datasets.rooms import FurnitureLayout, RoomFiles, load_furniture, make_room
+from scenemotion.datasets.layout import FurnitureLayout, load_furniture
+from scenemotion.datasets.rooms import RoomFiles, make_room
 from scenemotion.io.atomic import write_bytes_atomic
 
 REPO = Path(__file__).resolve().parents[1]

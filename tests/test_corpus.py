@@ -14,7 +14,7 @@ from scenemotion.body import load_body
 from scenemotion.config import CorpusConfig
 from scenemotion.datasets.corpus.build import build_corpus
 from scenemotion.datasets.corpus.store import load_corpus, read_manifest
-from scenemotion.datasets.rooms import load_furniture
+from scenemotion.datasets.layout import load_furniture
 from scenemotion.geometry import preprocess_scene
 
 SMALL = CorpusConfig(rooms=3, minutes_per_room=0.5, episode_s=30.0, seed=0)

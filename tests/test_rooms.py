@@ -21,13 +21,8 @@ from scenemotion.datasets.furniture import (
     clear_model_cache,
     open_library,
 )
-from scenemotion.datasets.rooms import (
-    ROOM_KINDS,
-    ROOM_LABELS,
-    FurnitureLayout,
-    load_furniture,
-    make_room,
-)
+from scenemotion.datasets.layout import FurnitureLayout, load_furniture
+from scenemotion.datasets.rooms import ROOM_KINDS, ROOM_LABELS, make_room
 from scenemotion.errors import ConfigError, SceneError
 from scenemotion.geometry.scene import load_scene
 

@@ -26,7 +26,8 @@ from scenemotion.datasets.corpus.episodes import LABELS, RoomEpisodes
 from scenemotion.datasets.corpus.placement import Poser
 from scenemotion.datasets.corpus.store import FORMAT, MANIFEST, FrameTable, write_room
 from scenemotion.datasets.mocap import UNLABELLED, load_cmu_clips
-from scenemotion.datasets.rooms import load_furniture, make_room
+from scenemotion.datasets.layout import load_furniture
+from scenemotion.datasets.rooms import make_room
 from scenemotion.digest import sha256_file, sha256_json
 from scenemotion.errors import ConfigError
 from scenemotion.geometry.preprocess import preprocess_scene

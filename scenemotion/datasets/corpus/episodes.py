@@ -26,7 +26,7 @@ from scenemotion.datasets.corpus.poses import (
     squat_pose,
     stand_pose,
 )
-from scenemotion.datasets.rooms import FurnitureItem, FurnitureLayout
+from scenemotion.datasets.layout import FurnitureItem, FurnitureLayout
 from scenemotion.geometry.preprocessed import PreprocessedScene
 
 log = logging.getLogger(__name__)
