@@ -38,11 +38,6 @@ def smoothstep(t: np.ndarray) -> np.ndarray:
     return t * t * (3.0 - 2.0 * t)
 
 
-def unwrap_yaw_to(start: float, target: float) -> float:
-    """`target` shifted by a multiple of 2π to lie within π of `start` (the short way round)."""
-    return start + (target - start + np.pi) % (2 * np.pi) - np.pi
-
-
 def _frames(primary: np.ndarray, lateral: np.ndarray) -> np.ndarray:
     """Right-handed orthonormal frames (..., 3, 3) with columns [primary, lateral ⊥ primary, their cross]."""
     p = primary / np.linalg.norm(primary, axis=-1, keepdims=True)
