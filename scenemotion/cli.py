@@ -153,6 +153,99 @@ def corpus_build(
     console.print("time       " + ", ".join(f"{k} {v:.1f} s" for k, v in report.timings_s.items()))
 
 
+@app.command("anchors")
+@_user_errors
+def anchors_command(
+    scene: Path = typer.Argument(..., help="Scene mesh (PLY/OBJ/GLB/OFF), optionally with its .labels.json."),
+    actions: str = typer.Option("sit,lie,stand", "--actions", help="Comma-separated actions, one anchor each."),
+    samples: int = typer.Option(1, "--samples", help="Independent samples K of the whole action sequence."),
+    seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
+    out: Path = typer.Option(Path("anchors"), "--out", help="Output folder: anchors.npz, anchors.json, anchors.png."),
+    checkpoints: Path = typer.Option(None, "--checkpoints", help="Folder of the anchor model checkpoints "
+                                     "(default data/checkpoints)."),
+    no_refiner: bool = typer.Option(False, "--no-refiner", help="Skip the Place Refiner (R)."),
+    no_optimize: bool = typer.Option(False, "--no-optimize", help="Skip the L-BFGS anchor optimisation."),
+    up: str = typer.Option("z", "--up", help="Up axis of the input file: z or y."),
+    cache: str = typer.Option(None, "--cache", help="Scene cache root (default $SCENEMOTION_CACHE)."),
+) -> None:
+    """Stage 1: sample human-scene interaction anchors for ACTIONS in SCENE (pose CVAE, placement, R, L-BFGS)."""
+    import numpy as np
+
+    from scenemotion.anchors import check_actions, load_models, sample_anchors
+    from scenemotion.anchors.plot import plot_anchors
+    from scenemotion.config import DEFAULT_ANCHORS
+    from scenemotion.geometry.preprocess import preprocess_scene
+
+    config = DEFAULT_ANCHORS.replace(refiner=not no_refiner, optimize=not no_optimize,
+                                     **({"checkpoint_dir": str(checkpoints)} if checkpoints else {}))
+    models = load_models(config.checkpoint_dir, refiner=config.refiner)
+    wanted = check_actions([a for a in actions.split(",") if a.strip()], models.pose.actions)
+    pre = preprocess_scene(scene, DEFAULT_PREPROCESS.replace(up=_up_axis(up)), cache_root=cache or default_cache_dir())
+    result = sample_anchors(pre, wanted, samples, seed, config,
+                            models=models, scene_name=str(scene))
+    npz, js = result.save(out)
+    png = plot_anchors(pre, result, out / "anchors.png", title=f"{scene.name}: {actions} (seed {seed})")
+    for k in range(result.n_samples):
+        for i, a in enumerate(result.actions):
+            t = result.transl[k, i]
+            console.print(f"sample {k}  {a:<6} pelvis ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f})  "
+                          f"yaw {np.degrees(result.yaw[k, i]):6.1f}°")
+    console.print(f"anchors    {npz}\n           {js}\nplot       {png}")
+    console.print(f"time       {result.meta['per_anchor_s']:.2f} s per anchor")
+
+
+@app.command("plan")
+@_user_errors
+def plan_command(
+    scene: Path = typer.Argument(..., help="Scene mesh (PLY/OBJ/GLB/OFF)."),
+    start: str = typer.Option(..., "--from", help="Start point X,Y in metres (world frame)."),
+    goal: str = typer.Option(..., "--to", help="Goal point X,Y in metres (world frame)."),
+    paths: int = typer.Option(5, "--paths", help="Number of paths K to sample."),
+    method: str = typer.Option("neural", "--method", help="neural, standard, random or shared."),
+    seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
+    out: Path = typer.Option(Path("paths"), "--out", help="Output folder: paths.npz, paths.json, paths.png."),
+    avoid: List[str] = typer.Option([], "--avoid", help="Avoid-region box XMIN,YMIN,XMAX,YMAX (repeatable)."),
+    checkpoints: Path = typer.Option(None, "--checkpoints", help="Folder of neural_mapper.pt "
+                                     "(default data/checkpoints)."),
+    up: str = typer.Option("z", "--up", help="Up axis of the input file: z or y."),
+    cache: str = typer.Option(None, "--cache", help="Scene cache root (default $SCENEMOTION_CACHE)."),
+) -> None:
+    """Stage 2: sample K obstacle-free paths from --from to --to in SCENE (A* + Neural Mapper or a baseline)."""
+    from scenemotion.config import DEFAULT_PLAN
+    from scenemotion.geometry.preprocess import preprocess_scene
+    from scenemotion.planning.plan import Planner, save_paths
+    from scenemotion.planning.plot import plot_paths
+
+    config = DEFAULT_PLAN.replace(**({"checkpoint_dir": str(checkpoints)} if checkpoints else {}))
+    s, g = _xy(start, "--from"), _xy(goal, "--to")
+    regions = [_floats(a, "--avoid", 4) for a in avoid]
+    pre = preprocess_scene(scene, DEFAULT_PREPROCESS.replace(up=_up_axis(up)), cache_root=cache or default_cache_dir())
+    planner = Planner(pre, config, regions)
+    result = planner.plan(s, g, paths, seed, method)
+    npz, js = save_paths(result, out, {"scene": str(scene), "from": s, "to": g, "method": method, "seed": seed,
+                                       "avoid": regions, "config_digest": config.digest(),
+                                       "mapper_sha256": planner.mapper_sha256})
+    png = plot_paths(pre, result, out / "paths.png", title=f"{scene.name}: {method}, {paths} paths (seed {seed})",
+                     avoid_mask=planner.avoid_mask)
+    for k, p in enumerate(result):
+        console.print(f"path {k}  {p.length_m:5.2f} m  {len(p.xy)} samples")
+    console.print(f"paths      {npz}\n           {js}\nplot       {png}")
+
+
+def _floats(value: str, flag: str, n: int) -> list[float]:
+    try:
+        parts = [float(v) for v in value.split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) != n:
+        raise ScenemotionError(f"{flag} {value!r}: give {n} comma-separated numbers")
+    return parts
+
+
+def _xy(value: str, flag: str) -> list[float]:
+    return _floats(value, flag, 2)
+
+
 def _up_axis(value: str) -> UpAxis:
     if value not in ("z", "y"):
         raise ScenemotionError(f"--up {value!r}: use z or y")

@@ -168,25 +168,28 @@ class AnchorConfig(_Config):
 
     candidate_stride_m: float = 0.1  #: translation candidates: grid step of the contact point
     yaws: int = 8  #: orientation candidates per translation, uniform about +z
-    score_vertex_stride: int = 3  #: every n-th body vertex (plus all contact vertices) enters the score
+    score_vertex_stride: int = 6  #: every n-th body vertex (plus all contact vertices) enters the score
     seat_band_m: tuple[float, float] = (0.3, 0.65)  #: "sit": surface heights above the floor that are seats
-    lie_band_m: tuple[float, float] = (0.25, 0.75)  #: "lie": surface heights that are beds / sofa seats
+    lie_band_m: tuple[float, float] = (0.25, 0.7)  #: "lie": surface heights that are beds / sofa seats
+    seat_min_area_m2: float = 0.08  #: a seat is a connected patch of the seat band at least this large
+    lie_min_area_m2: float = 0.6  #: a bed / sofa is a connected patch of the lie band at least this large
     contact_gap_m: float = 0.005  #: the contact part's lowest vertex is put this far above the surface
     w_contact: float = 1.0  #: weight of the mean |SDF| of the contact vertices (metres)
-    w_penetration: float = 4.0  #: weight of the mean penetration depth over scored vertices (metres)
-    w_semantic: float = 0.05  #: weight of the share of contact vertices touching a wrong label
+    w_penetration: float = 10.0  #: weight of the mean penetration depth over scored vertices (metres)
+    w_semantic: float = 0.5  #: weight of the share of contact vertices touching a wrong label
+    w_support: float = 0.5  #: "lie": weight of the share of body vertices not over the bed / sofa
     max_penetration_m: float = 0.01  #: candidates whose mean penetration exceeds this are invalid
     same_action_penalty: bool = True  #: the paper's S
-    w_same_action: float = 0.2  #: height of S's Gaussian bump at an anchor of the same action
+    w_same_action: float = 0.05  #: height of S: a Gaussian bump, the max over same-action anchors
     same_action_radius_m: float = 0.5  #: its standard deviation
     top_k: int = 10  #: sample among this many best candidates ...
     temperature: float = 0.01  #: ... with probabilities softmax(-score / temperature)
     refiner: bool = True  #: the paper's R (Place Refiner offsets)
     optimize: bool = True  #: L-BFGS anchor optimisation
     opt_iterations: int = 10  #: L-BFGS iterations (paper: 10)
-    opt_lr: float = 0.2  #: L-BFGS step scale (paper: 1e-3 with POSA's setup; see README)
+    opt_lr: float = 1.0  #: L-BFGS initial step (strong-Wolfe line search; paper: 1e-3, see README)
     w_opt_contact: float = 1.0
-    w_opt_penetration: float = 10.0
+    w_opt_penetration: float = 40.0
     w_opt_pose_reg: float = 0.05
     w_opt_orient_reg: float = 0.05
     w_opt_transl_reg: float = 1.0
@@ -212,9 +215,40 @@ DEFAULT_ANCHORS = AnchorConfig()
 class AnchorTrainConfig(_Config):
     """Training of the anchor models (pose CVAE and Place Refiner) on the corpus's train split."""
 
-    steps: int = 3000  #: Adam steps per model
+    steps: int = 2000  #: Adam steps per model
     batch: int = 256
     lr: float = 1e-3
     kl_weight: float = 1e-2  #: weight of the KL term against the (normalised) reconstruction
     refiner_frames_per_action: int = 1500  #: corpus frames per action drawn for the Place Refiner
     seed: int = 0
+
+
+@dataclass(frozen=True)
+class PlanConfig(_Config):
+    """Stage 2 path planning (paper §3.3): A* on the walkability grid with cost g + h + λ(1 − m).
+
+    Costs are in grid cells (an axis step costs 1, a diagonal √2); λ·(1 − m) is added per edge, with m
+    from the Neural Mapper ("neural"), an independent random vector per cell ("random"), one random
+    vector shared by all cells ("shared"), or absent ("standard").
+    """
+
+    lam: float = 1.0  #: λ, weight of the feasibility term per edge (in cells of length)
+    corner_cutting: bool = False  #: allow a diagonal step past a blocked orthogonal neighbour
+    snap_max_m: float = 1.0  #: an anchor off the walkable grid connects to a walkable cell at most this far
+    avoid_margin_m: float = 0.2  #: avoid-regions grow by this (the body radius) before masking cells
+    smooth_m: float = 0.25  #: Gaussian smoothing of the polyline, halved until it stays on walkable cells
+    step_m: float = 0.05  #: spacing of the output polyline
+    checkpoint_dir: str = "data/checkpoints"  #: where `neural_mapper.pt` lives
+
+    def __post_init__(self) -> None:
+        if self.lam < 0:
+            raise ConfigError(f"PlanConfig.lam={self.lam!r}: must be >= 0")
+        for name in ("snap_max_m", "step_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"PlanConfig.{name}={getattr(self, name)!r}: must be > 0")
+        if self.avoid_margin_m < 0 or self.smooth_m < 0:
+            raise ConfigError("PlanConfig.avoid_margin_m and smooth_m must be >= 0")
+
+
+DEFAULT_PLAN = PlanConfig()
+

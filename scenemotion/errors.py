@@ -109,11 +109,15 @@ class NoPlacementError(ScenemotionError):
                          f"drop {action!r} from the actions or use a scene that affords it")
 
 
-class CheckpointError(ScenemotionError):
+class CheckpointError(InputFileError):
     """A trained model checkpoint is missing, corrupt or does not match the code that loads it."""
 
-    def __init__(self, path: str | Path, problem: str, fix: str) -> None:
-        self.path = str(path)
-        self.problem = problem
-        self.fix = fix
-        super().__init__(f"{self.path}: {problem}; {fix}")
+
+class UnreachableError(ScenemotionError):
+    """Path planning found no walkable route between two ends (or an end has no walkable cell near it)."""
+
+    def __init__(self, start: object, goal: object, problem: str) -> None:
+        self.start = start
+        self.goal = goal
+        super().__init__(f"no walkable route from {start} to {goal} ({problem}); move an end onto the floor, "
+                         f"shrink the avoid-regions or check the scene's walkability map")

@@ -1,0 +1,309 @@
+"""Scene-conditioned anchor placing (paper §3.2): candidates on the grid × yaws, POSA-like scores,
+the same-action penalty S, and sampling among the best candidates with the seed.
+
+A candidate is where the pose's contact point (centroid of the action's contact part, x/y) goes
+and which of the `yaws` headings it takes; its height puts the contact part's lowest vertex on the
+support surface (floor, seat or bed top from the floor maps). All candidates × yaws of one pose are
+scored in one vectorised SDF lookup.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import torch
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from scenemotion.anchors.actions import ALLOWED_LABELS, SUPPORT
+from scenemotion.config import AnchorConfig
+from scenemotion.errors import NoPlacementError
+from scenemotion.geometry.preprocessed import PreprocessedScene
+
+_CHUNK_POINTS = 2_000_000  #: SDF lookups per numpy call
+#: a vertex outside the room counts as this deep inside the scene
+OUTSIDE_DEPTH_M = 0.1
+
+
+@dataclass
+class SceneContext:
+    """What placement needs of a preprocessed scene, with lookups built once."""
+
+    scene: PreprocessedScene
+    name: str = "<scene>"
+    _masks: dict = field(default_factory=dict, repr=False)
+
+    @cached_property
+    def bps_tree(self) -> cKDTree:
+        return cKDTree(self.scene.bps.centers[:, :2])
+
+    @cached_property
+    def torch_sdf(self):  # noqa: ANN201 - TorchSDF, imported lazily
+        from scenemotion.geometry.sdf_torch import TorchSDF
+
+        return TorchSDF(self.scene.sdf)
+
+    @cached_property
+    def no_floor(self) -> np.ndarray:
+        """(nx, ny) bool: columns with no floor below (outside the room, inside walls)."""
+        return ~np.isfinite(self.scene.floor.ground_z)
+
+    @cached_property
+    def allowed_label_ids(self) -> dict[str, np.ndarray]:
+        names = {v: int(k) for k, v in self.scene.label_names.items()}
+        return {a: np.array([names[n] for n in labels if n in names], dtype=np.int64)
+                for a, labels in ALLOWED_LABELS.items()}
+
+    def bps_feature(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """BPS features (N, n_basis) of the nearest BPS cells to points (N, 2), and those cells' centres (N, 3)."""
+        _, idx = self.bps_tree.query(np.asarray(xy, dtype=np.float64).reshape(-1, 2))
+        return self.scene.bps.features[idx], self.scene.bps.centers[idx]
+
+    def support_height(self, action: str, xy: np.ndarray, config: AnchorConfig) -> tuple[np.ndarray, np.ndarray]:
+        """Support surface height (N,) under points (N, 2) for `action`, and whether it is a valid support (N,)."""
+        floor = self.scene.floor
+        ij = floor.cell_of(np.asarray(xy).reshape(-1, 2))
+        nx, ny = floor.walkable.shape
+        inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+        ij = np.clip(ij, 0, [nx - 1, ny - 1])
+        kind = SUPPORT[action]
+        h = (floor.ground_z if kind == "floor" else floor.surface_z)[ij[:, 0], ij[:, 1]].astype(np.float64)
+        return h, inside & self.support_mask(kind, config)[ij[:, 0], ij[:, 1]]
+
+    def support_mask(self, kind: str, config: AnchorConfig) -> np.ndarray:
+        """(nx, ny) bool: cells that can carry `kind` ("floor", "seat", "bed").
+
+        Floor: walkable cells. Seat / bed: surface heights within the band, in connected patches of at
+        least `seat_min_area_m2` / `lie_min_area_m2` (a chair seat is not a bed).
+        """
+        key = (kind, config.seat_band_m, config.lie_band_m, config.seat_min_area_m2, config.lie_min_area_m2)
+        if key not in self._masks:
+            floor = self.scene.floor
+            if kind == "floor":
+                mask = floor.walkable & np.isfinite(floor.ground_z)
+            else:
+                lo, hi = config.seat_band_m if kind == "seat" else config.lie_band_m
+                above = floor.surface_z - floor.floor_z
+                mask = np.isfinite(above) & (above >= lo) & (above <= hi)
+                comp, n = ndimage.label(mask)
+                area = np.bincount(comp.ravel(), minlength=n + 1) * floor.cell_m ** 2
+                min_area = config.seat_min_area_m2 if kind == "seat" else config.lie_min_area_m2
+                mask = mask & (area[comp] >= min_area)
+            self._masks[key] = mask
+        return self._masks[key]
+
+
+def candidate_nodes(ctx: SceneContext, action: str, config: AnchorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Translation candidates for `action`: contact points (C, 2) on the stride grid and their support heights (C,).
+
+    Raises NoPlacementError when the scene has no support surface for the action.
+    """
+    floor = ctx.scene.floor
+    step = max(1, int(round(config.candidate_stride_m / floor.cell_m)))
+    nx, ny = floor.walkable.shape
+    ii, jj = np.meshgrid(np.arange(0, nx, step), np.arange(0, ny, step), indexing="ij")
+    ij = np.stack([ii.ravel(), jj.ravel()], axis=1)
+    xy = floor.center_of(ij)
+    h, ok = ctx.support_height(action, xy, config)
+    if not ok.any():
+        kind = SUPPORT[action]
+        if kind == "floor":
+            problem = "no walkable floor"
+        else:
+            lo, hi = config.seat_band_m if kind == "seat" else config.lie_band_m
+            what = "seat" if kind == "seat" else "bed or sofa"
+            area = config.seat_min_area_m2 if kind == "seat" else config.lie_min_area_m2
+            problem = f"no {what}: no surface of {area:g} m² or more {lo:.2f}-{hi:.2f} m above the floor"
+        raise NoPlacementError(action, ctx.name, problem)
+    return xy[ok], h[ok]
+
+
+@dataclass(frozen=True)
+class PoseTemplate:
+    """One pose in its canonical frame (pelvis at the origin, heading 0): what placement moves around."""
+
+    vertices: np.ndarray  #: (V, 3)
+    contact: np.ndarray  #: (Vc,) vertex indices of the action's contact part
+    action: str
+
+    @property
+    def contact_xy(self) -> np.ndarray:
+        return self.vertices[self.contact, :2].mean(0)
+
+    @property
+    def contact_min_z(self) -> float:
+        return float(self.vertices[self.contact, 2].min())
+
+
+def yaw_angles(n: int) -> np.ndarray:
+    return 2 * np.pi * np.arange(n) / n
+
+
+def rot_z(yaw: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations about +z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    z, o = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def transl_for(template: PoseTemplate, contact_xy: np.ndarray, height: np.ndarray, yaw: np.ndarray,
+               gap_m: float) -> np.ndarray:
+    """Pelvis positions (..., 3) putting the contact point at `contact_xy` (..., 2) on `height` (...,), heading `yaw`."""
+    c = template.contact_xy
+    cos, sin = np.cos(yaw), np.sin(yaw)
+    cxy = np.stack([cos * c[0] - sin * c[1], sin * c[0] + cos * c[1]], -1)
+    return np.concatenate([contact_xy - cxy, (height + gap_m - template.contact_min_z)[..., None]], -1)
+
+
+@dataclass(frozen=True)
+class ScoredCandidates:
+    """All candidates of one pose: coarse scores (C, Y) (lower is better), validity (C, Y), and their terms.
+
+    Coarse terms use the nearest SDF voxel on every `score_vertex_stride`-th vertex; `select_candidate`
+    re-scores its shortlist exactly (trilinear SDF, every vertex) before drawing.
+    """
+
+    template: PoseTemplate
+    nodes: np.ndarray  #: (C, 2) contact points
+    heights: np.ndarray  #: (C,)
+    yaws: np.ndarray  #: (Y,)
+    score: np.ndarray  #: (C, Y)
+    valid: np.ndarray  #: (C, Y)
+    contact_m: np.ndarray  #: (C, Y) mean |SDF| of the contact vertices
+    penetration_m: np.ndarray  #: (C, Y) mean penetration depth of the scored vertices
+    semantic: np.ndarray  #: (C, Y) share of contact vertices touching a wrong label
+
+
+def _pair_points(template: PoseTemplate, vertex_idx: np.ndarray, nodes: np.ndarray, heights: np.ndarray,
+                 yaws: np.ndarray, config: AnchorConfig) -> np.ndarray:
+    """World points (P, S, 3) of vertices `vertex_idx` for P candidate pairs (nodes (P, 2), heights (P,), yaws (P,))."""
+    rot = rot_z(yaws)  # (P, 3, 3)
+    v = np.einsum("pij,sj->psi", rot, template.vertices[vertex_idx])
+    t = transl_for(template, nodes, heights, yaws, config.contact_gap_m)
+    return v + t[:, None, :]
+
+
+def _terms(ctx: SceneContext, points: np.ndarray, is_contact: np.ndarray, action: str, exact: bool,
+           config: AnchorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(contact_m, penetration_m, semantic) of candidate bodies `points` (..., S, 3).
+
+    For "lie" the semantic term also counts, times `w_support / w_semantic`, the share of vertices
+    that are not over the bed / sofa (a body lying across the bed's end, half in the air).
+
+    Coarse (`exact=False`): the nearest SDF voxel; exact: trilinear. The floor maps share the SDF
+    grid's x/y samples, so the voxel index also gives the floor-map cell.
+    """
+    spec = ctx.scene.sdf.spec
+    values = ctx.scene.sdf.values
+    nx, ny, nz = values.shape
+    u = np.rint((points - spec.origin.astype(np.float32)) / np.float32(spec.voxel_m)).astype(np.int32)
+    np.clip(u, 0, np.array([nx - 1, ny - 1, nz - 1], dtype=np.int32), out=u)
+    flat = (u[..., 0] * ny + u[..., 1]) * nz + u[..., 2]
+    d = ctx.scene.sdf.query(points) if exact else values.ravel()[flat]
+    dc = d[..., is_contact]
+    contact = np.abs(dc).mean(-1)
+    # a vertex over no floor at all is outside the room (behind a wall, where the SDF is free space)
+    outside = ctx.no_floor.ravel()[u[..., 0] * ny + u[..., 1]]
+    pen = np.where(outside, OUTSIDE_DEPTH_M, np.maximum(-d, 0.0)).mean(-1)
+    sem = np.zeros_like(contact)
+    labels = ctx.scene.labels
+    allowed = ctx.allowed_label_ids.get(action, np.zeros(0, np.int64))
+    if labels is not None and len(allowed):
+        lab = labels.ravel()[flat[..., is_contact]]
+        near = np.abs(dc) < 0.05
+        wrong = near & ~np.isin(lab, allowed)
+        sem = wrong.sum(-1) / np.maximum(near.sum(-1), 1)
+    if SUPPORT[action] == "bed" and config.w_support > 0:
+        over = ctx.support_mask("bed", config).ravel()[u[..., 0] * ny + u[..., 1]]
+        sem = sem + (config.w_support / max(config.w_semantic, 1e-9)) * (~over).mean(-1)
+    return contact, pen, sem
+
+
+def _combine(contact: np.ndarray, pen: np.ndarray, sem: np.ndarray, config: AnchorConfig) -> np.ndarray:
+    return config.w_contact * contact + config.w_penetration * pen + config.w_semantic * sem
+
+
+def score_candidates(ctx: SceneContext, template: PoseTemplate, config: AnchorConfig) -> ScoredCandidates:
+    """Coarse POSA-like score of every candidate × yaw for one pose, vectorised in large chunks."""
+    nodes, heights = candidate_nodes(ctx, template.action, config)
+    yaws = yaw_angles(config.yaws)
+    V = len(template.vertices)
+    scored = np.union1d(np.arange(0, V, config.score_vertex_stride), template.contact)
+    is_contact = np.isin(scored, template.contact)
+    C, Y, S = len(nodes), len(yaws), len(scored)
+    cc, yy = np.meshgrid(np.arange(C), np.arange(Y), indexing="ij")
+    cc, yy = cc.ravel(), yy.ravel()
+    contact, pen, sem = (np.empty(C * Y) for _ in range(3))
+    rotated = np.einsum("yij,sj->ysi", rot_z(yaws), template.vertices[scored]).astype(np.float32)  # (Y, S, 3)
+    transl = transl_for(template, nodes[:, None, :], np.broadcast_to(heights[:, None], (C, Y)), yaws[None, :],
+                        config.contact_gap_m).reshape(C * Y, 3).astype(np.float32)
+    chunk = max(1, _CHUNK_POINTS // S)
+    for start in range(0, C * Y, chunk):
+        sl = slice(start, start + chunk)
+        pts = rotated[yy[sl]] + transl[sl, None, :]
+        contact[sl], pen[sl], sem[sl] = _terms(ctx, pts, is_contact, template.action, False, config)
+    shape = (C, Y)
+    contact, pen, sem = contact.reshape(shape), pen.reshape(shape), sem.reshape(shape)
+    score = _combine(contact, pen, sem, config)
+    valid = pen <= config.max_penetration_m
+    return ScoredCandidates(template, nodes, heights, yaws, score, valid, contact, pen, sem)
+
+
+def exact_scores(ctx: SceneContext, cands: ScoredCandidates, flat_idx: np.ndarray,
+                 config: AnchorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Exact (trilinear, all vertices) scores (P,) and validity (P,) of candidates `flat_idx` (indices into (C, Y))."""
+    c, y = np.divmod(flat_idx, len(cands.yaws))
+    tpl = cands.template
+    allv = np.arange(len(tpl.vertices))
+    pts = _pair_points(tpl, allv, cands.nodes[c], cands.heights[c], cands.yaws[y], config)
+    contact, pen, sem = _terms(ctx, pts, np.isin(allv, tpl.contact), tpl.action, True, config)
+    return _combine(contact, pen, sem, config), pen <= config.max_penetration_m
+
+
+def same_action_penalty(nodes: np.ndarray, placed_xy: np.ndarray, config: AnchorConfig) -> np.ndarray:
+    """The paper's S, (C,): a Gaussian bump of height `w_same_action` around placed same-action contact points.
+
+    The max over the placed anchors, not the sum, so S stays bounded: once every good place is taken,
+    the placement score decides again instead of S pushing anchors ever further into poor places.
+    """
+    if len(placed_xy) == 0:
+        return np.zeros(len(nodes))
+    d2 = ((nodes[:, None, :] - np.asarray(placed_xy)[None, :, :]) ** 2).sum(-1)
+    return config.w_same_action * np.exp(-d2 / (2 * config.same_action_radius_m ** 2)).max(1)
+
+
+#: the exact re-score looks at this many times top_k of the coarse ranking
+SHORTLIST_FACTOR = 4
+
+
+def select_candidate(ctx: SceneContext, cands: ScoredCandidates, placed_xy: np.ndarray, config: AnchorConfig,
+                     generator: torch.Generator, use_penalty: bool | None = None) -> tuple[int, int, float]:
+    """(node index, yaw index, exact score) drawn among the `top_k` best valid candidates, softmax(-score / T).
+
+    `placed_xy` (M, 2): contact points of anchors already placed with the same action (for S). The
+    coarse ranking (with S) gives a shortlist of SHORTLIST_FACTOR × top_k, re-scored exactly.
+    """
+    action = cands.template.action
+    use_penalty = config.same_action_penalty if use_penalty is None else use_penalty
+    penalty = same_action_penalty(cands.nodes, placed_xy, config) if use_penalty else np.zeros(len(cands.nodes))
+    total = cands.score + penalty[:, None]
+    total[~cands.valid] = np.inf
+    flat = total.ravel()
+    finite = np.flatnonzero(np.isfinite(flat))
+    if len(finite) == 0:
+        raise NoPlacementError(action, ctx.name, f"every candidate penetrates the scene by more than "
+                               f"{config.max_penetration_m * 100:.0f} mm on average")
+    short = finite[np.argsort(flat[finite], kind="stable")[:SHORTLIST_FACTOR * config.top_k]]
+    exact, ok = exact_scores(ctx, cands, short, config)
+    exact = exact + penalty[short // len(cands.yaws)]
+    if ok.any():
+        short, exact = short[ok], exact[ok]
+    order = np.argsort(exact, kind="stable")[:config.top_k]
+    best, best_score = short[order], exact[order]
+    logits = -(best_score - best_score[0]) / config.temperature
+    probs = torch.softmax(torch.as_tensor(logits, dtype=torch.float64), 0)
+    j = int(torch.multinomial(probs, 1, generator=generator))
+    c, y = divmod(int(best[j]), len(cands.yaws))
+    return c, y, float(best_score[j])
