@@ -129,12 +129,13 @@ def corpus_build(
     seed: int = typer.Option(DEFAULT_CORPUS.seed, "--seed", help="Seed of every random choice."),
     out: Path = typer.Option(Path("corpus"), "--out", help="Output folder (replaced)."),
     minutes: float = typer.Option(DEFAULT_CORPUS.minutes_per_room, "--minutes", help="Minutes of motion per room."),
+    episode: float = typer.Option(DEFAULT_CORPUS.episode_s, "--episode", help="Seconds per continuous sequence."),
     cache: str = typer.Option(None, "--cache", help="Scene cache root (default: OUT/cache)."),
 ) -> None:
     """Build the corpus: rooms, people moving in them (30 fps, labelled), parquet split by room."""
     from scenemotion.datasets.corpus.build import build_corpus
 
-    config = DEFAULT_CORPUS.replace(rooms=rooms, seed=seed, minutes_per_room=minutes)
+    config = DEFAULT_CORPUS.replace(rooms=rooms, seed=seed, minutes_per_room=minutes, episode_s=episode)
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                   TimeElapsedColumn(), console=err_console, disable=not err_console.is_terminal) as progress:
         task = progress.add_task("rooms", total=rooms)
