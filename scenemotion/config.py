@@ -232,7 +232,7 @@ class PlanConfig(_Config):
     vector shared by all cells ("shared"), or absent ("standard").
     """
 
-    lam: float = 1.0  #: λ, weight of the feasibility term per edge (in cells of length)
+    lam: float = 3.0  #: λ, weight of the feasibility term per edge, in cell lengths (chosen on Table 2, README)
     corner_cutting: bool = False  #: allow a diagonal step past a blocked orthogonal neighbour
     snap_max_m: float = 1.0  #: an anchor off the walkable grid connects to a walkable cell at most this far
     avoid_margin_m: float = 0.2  #: avoid-regions grow by this (the body radius) before masking cells
