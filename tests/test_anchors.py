@@ -15,7 +15,8 @@ import torch
 from conftest import box, shell, table, write
 
 from scenemotion.anchors import ANCHOR_ACTIONS, AnchorModels, load_models, sample_anchors
-from scenemotion.anchors.checkpoints import POSE_MODEL, REFINER_MODEL, save_model
+from scenemotion.anchors.checkpoints import POSE_MODEL, REFINER_MODEL
+from scenemotion.io.checkpoints import save_checkpoint
 from scenemotion.anchors.optimize import optimize_anchors
 from scenemotion.anchors.placement import SceneContext
 from scenemotion.anchors.train import pose_features, train_pose_cvae, train_refiner
@@ -179,8 +180,8 @@ def checkpoint_dir(tmp_path_factory, models) -> Path:
     target = (rng.standard_normal((n, 3)) * [0.04, 0.04, 0.2]).astype(np.float32)
     ref, _ = train_refiner(bps, anchor, target, pose.pose_dim, AnchorTrainConfig(steps=30, batch=64))
     side = {"corpus_digest": "test", "training_config": {}}
-    save_model(pose, POSE_MODEL, d, {"pose_dim": pose.pose_dim, "actions": list(ANCHOR_ACTIONS)}, side)
-    save_model(ref, REFINER_MODEL, d, {"pose_dim": ref.pose_dim, "actions": list(ANCHOR_ACTIONS), "bps_dim": 1024,
+    save_checkpoint(pose, POSE_MODEL, d, {"pose_dim": pose.pose_dim, "actions": list(ANCHOR_ACTIONS)}, side)
+    save_checkpoint(ref, REFINER_MODEL, d, {"pose_dim": ref.pose_dim, "actions": list(ANCHOR_ACTIONS), "bps_dim": 1024,
                                        "stride_m": ref.stride_m, "yaws": ref.yaws}, side)
     return d
 

@@ -19,7 +19,8 @@ import numpy as np
 import torch
 
 from scenemotion.anchors.actions import ANCHOR_ACTIONS, CONTACT_PART, SUPPORT
-from scenemotion.anchors.checkpoints import POSE_MODEL, REFINER_MODEL, save_model
+from scenemotion.anchors.checkpoints import POSE_MODEL, REFINER_MODEL
+from scenemotion.io.checkpoints import save_checkpoint
 from scenemotion.anchors.cvae import PlaceRefiner, PoseCVAE
 from scenemotion.anchors.placement import SceneContext
 from scenemotion.anchors.sample import refiner_inputs, split_heading
@@ -29,6 +30,7 @@ from scenemotion.config import DEFAULT_ANCHORS, DEFAULT_PREPROCESS, AnchorConfig
 from scenemotion.datasets.corpus.store import Corpus, load_corpus, read_manifest
 from scenemotion.errors import ScenemotionError
 from scenemotion.geometry.preprocess import preprocess_scene
+from scenemotion.training import adam_fit
 
 
 def pose_features(global_orient: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -43,19 +45,9 @@ def _fit(model: torch.nn.Module, cvae, x: torch.Tensor, cond: dict[str, torch.Te
     gen = torch.Generator().manual_seed(config.seed + seed_offset)
     torch.manual_seed(config.seed + seed_offset)
     cvae.set_normalisation(x)
-    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
-    n = len(x)
-    hist: list[dict[str, float]] = []
-    for step in range(config.steps):
-        idx = torch.randint(0, n, (min(config.batch, n),), generator=gen)
-        loss, parts = cvae.loss(x[idx], {k: v[idx] for k, v in cond.items()}, config.kl_weight, generator=gen)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        if step >= config.steps - 50:
-            hist.append(parts)
-    model.eval()
-    return {k: float(np.mean([h[k] for h in hist])) for k in hist[0]} if hist else {}
+    return adam_fit(model, lambda idx, g: cvae.loss(x[idx], {k: v[idx] for k, v in cond.items()}, config.kl_weight,
+                                                    generator=g),
+                    len(x), config.steps, config.batch, config.lr, gen)
 
 
 def train_pose_cvae(x: np.ndarray, actions: np.ndarray, config: AnchorTrainConfig,
@@ -145,7 +137,7 @@ def train_from_corpus(corpus_dir: str | Path, out_dir: str | Path = DEFAULT_ANCH
                "anchor_config_digest": anchor_config.digest(), "corpus_digest": manifest["digest"],
                "corpus": str(corpus_dir), "actions": list(ANCHOR_ACTIONS)}
     pose_model, pose_metrics = train_pose_cvae(x, acts, config)
-    out = {POSE_MODEL: save_model(pose_model, POSE_MODEL, out_dir,
+    out = {POSE_MODEL: save_checkpoint(pose_model, POSE_MODEL, out_dir,
                                   {"pose_dim": pose_model.pose_dim, "actions": list(ANCHOR_ACTIONS)},
                                   {**sidecar, "metrics": pose_metrics})}
     if not refiner:
@@ -163,7 +155,7 @@ def train_from_corpus(corpus_dir: str | Path, out_dir: str | Path = DEFAULT_ANCH
                                       anchor_config, rng))
     bps, anchor, target = (np.concatenate(p) for p in zip(*parts))
     ref_model, ref_metrics = train_refiner(bps, anchor, target, pose_model.pose_dim, config, anchor_config)
-    out[REFINER_MODEL] = save_model(ref_model, REFINER_MODEL, out_dir,
+    out[REFINER_MODEL] = save_checkpoint(ref_model, REFINER_MODEL, out_dir,
                                     {"pose_dim": ref_model.pose_dim, "actions": list(ANCHOR_ACTIONS),
                                      "bps_dim": ref_model.bps_dim, "stride_m": ref_model.stride_m,
                                      "yaws": ref_model.yaws},

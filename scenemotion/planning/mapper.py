@@ -10,8 +10,6 @@ unit vectors of the 8 directions and d the normalised moving direction of a 60-f
 from __future__ import annotations
 
 import contextlib
-import io
-import json
 from pathlib import Path
 from typing import Any
 
@@ -19,12 +17,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from scenemotion.digest import sha256_file
-from scenemotion.errors import CheckpointError
+from scenemotion.io.checkpoints import load_checkpoint, resolve_checkpoint_dir, save_checkpoint
 from scenemotion.planning.astar import DIRECTION_UNITS
 
 MODEL = "neural_mapper"
-FORMAT = "scenemotion.checkpoint/1"
 TRAIN_HINT = "train it with `python -m scenemotion.planning.train --corpus CORPUS_DIR` (see README)"
 
 
@@ -125,40 +121,10 @@ def single_thread():
 
 def save_mapper(model: NeuralMapper, out_dir: str | Path, sidecar: dict[str, Any]) -> Path:
     """Write `<out_dir>/neural_mapper.pt` and its JSON sidecar atomically; returns the .pt path."""
-    from scenemotion.io.atomic import write_bytes_atomic, write_json_atomic
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    buf = io.BytesIO()
-    torch.save({"format": FORMAT, "class": type(model).__name__, "init": model.init_kwargs(),
-                "state": model.state_dict()}, buf)
-    path = out_dir / f"{MODEL}.pt"
-    write_bytes_atomic(path, buf.getvalue())
-    write_json_atomic(out_dir / f"{MODEL}.json", {"format": FORMAT, "model": MODEL, "sha256": sha256_file(path),
-                                                   **sidecar})
-    return path
+    return save_checkpoint(model, MODEL, out_dir, model.init_kwargs(), sidecar)
 
 
 def load_mapper(checkpoint_dir: str | Path) -> tuple[NeuralMapper, str]:
     """Load `neural_mapper.pt` from `checkpoint_dir` (relative paths also tried from the repository root)."""
-    from scenemotion.anchors.checkpoints import resolve_checkpoint_dir
-
     path = resolve_checkpoint_dir(checkpoint_dir) / f"{MODEL}.pt"
-    if not path.exists():
-        raise CheckpointError(path, "Neural Mapper checkpoint not found", TRAIN_HINT)
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=False)
-        if blob.get("format") != FORMAT or blob.get("class") != NeuralMapper.__name__:
-            raise ValueError(f"expected a NeuralMapper in format {FORMAT}")
-        model = NeuralMapper(**blob["init"])
-        model.load_state_dict(blob["state"])
-    except (OSError, RuntimeError, ValueError, KeyError, TypeError, EOFError) as exc:
-        raise CheckpointError(path, f"is not a usable checkpoint ({type(exc).__name__}: {exc})", TRAIN_HINT) from exc
-    model.eval()
-    return model, sha256_file(path)
-
-
-def read_sidecar(checkpoint_dir: str | Path) -> dict[str, Any]:
-    from scenemotion.anchors.checkpoints import resolve_checkpoint_dir
-
-    return json.loads((resolve_checkpoint_dir(checkpoint_dir) / f"{MODEL}.json").read_text())
+    return load_checkpoint(path, NeuralMapper, "Neural Mapper", TRAIN_HINT)  # type: ignore[return-value]

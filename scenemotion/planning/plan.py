@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Sequence
 
@@ -20,7 +20,7 @@ from matplotlib.path import Path as MplPath
 from scipy import ndimage
 
 from scenemotion.config import DEFAULT_PLAN, PlanConfig
-from scenemotion.datasets.corpus.paths import PathStyle, on_walkable, resample, smooth_on_walkable
+from scenemotion.datasets.corpus.paths import PathStyle, resample, smooth_on_walkable
 from scenemotion.errors import ConfigError, UnreachableError
 from scenemotion.geometry.floor import FloorMaps
 from scenemotion.geometry.preprocessed import PreprocessedScene

@@ -8,28 +8,16 @@ from typing import Sequence
 import numpy as np
 
 from scenemotion.geometry.preprocessed import PreprocessedScene
-from scenemotion.io.atomic import atomic_path
+from scenemotion.topdown import room_axes, save_figure
 from scenemotion.planning.plan import PlannedPath
 
 
 def plot_paths(scene: PreprocessedScene, paths: Sequence[PlannedPath], path: str | Path, title: str = "",
                avoid_mask: np.ndarray | None = None, reference: PlannedPath | None = None) -> Path:
     """Height map (grey), walkable outline (green), avoid-regions (red), paths (colours), written atomically."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    floor = scene.floor
-    height = np.nan_to_num(floor.surface_z - floor.floor_z, nan=0.0)
-    nx, ny = height.shape
-    x0, y0 = floor.origin_xy
-    half = floor.cell_m / 2
-    extent = (x0 - half, x0 + (nx - 0.5) * floor.cell_m, y0 - half, y0 + (ny - 0.5) * floor.cell_m)
-    fig, ax = plt.subplots(figsize=(7, 7 * ny / max(nx, 1) + 0.5))
-    ax.imshow(height.T, origin="lower", extent=extent, cmap="Greys", vmin=0, vmax=2.0)
-    ax.contour(floor.walkable.T.astype(float), levels=[0.5], origin="lower", extent=extent, colors="green",
-               linewidths=0.5)
+    fig, ax, extent = room_axes(scene)
     if avoid_mask is not None and avoid_mask.any():
         ax.contourf(avoid_mask.T.astype(float), levels=[0.5, 1.5], origin="lower", extent=extent, colors="red",
                     alpha=0.3)
@@ -42,13 +30,5 @@ def plot_paths(scene: PreprocessedScene, paths: Sequence[PlannedPath], path: str
     if paths:
         ax.scatter(*paths[0].xy[0], marker="o", s=40, color="tab:blue", zorder=5)
         ax.scatter(*paths[0].xy[-1], marker="*", s=80, color="tab:red", zorder=5)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
     ax.set_title(title, fontsize=9)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -27,6 +27,7 @@ from scenemotion.datasets.corpus.store import Corpus, load_corpus, read_manifest
 from scenemotion.errors import ScenemotionError
 from scenemotion.geometry.preprocess import preprocess_scene
 from scenemotion.planning.mapper import NeuralMapper, save_mapper
+from scenemotion.training import adam_fit
 
 
 @dataclass(frozen=True)
@@ -95,19 +96,9 @@ def fit_mapper(bps: np.ndarray, dirs: np.ndarray, config: MapperTrainConfig,
     x, d = torch.as_tensor(bps), torch.as_tensor(dirs)
     model = model or NeuralMapper(n_bps=x.shape[1])
     model.set_normalisation(x)
-    model.train()
-    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
-    hist: list[dict[str, float]] = []
-    for step in range(config.steps):
-        idx = torch.randint(0, len(x), (min(config.batch, len(x)),), generator=gen)
-        loss, parts = model.loss(x[idx], d[idx], config.kl_weight, generator=gen)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        if step >= config.steps - 50:
-            hist.append(parts)
-    model.eval()
-    return model, ({k: float(np.mean([h[k] for h in hist])) for k in hist[0]} if hist else {})
+    metrics = adam_fit(model, lambda idx, g: model.loss(x[idx], d[idx], config.kl_weight, generator=g),
+                       len(x), config.steps, config.batch, config.lr, gen)
+    return model, metrics
 
 
 @torch.no_grad()

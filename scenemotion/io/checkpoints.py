@@ -1,0 +1,70 @@
+"""Trained model checkpoints: `<dir>/<model>.pt` (constructor kwargs + state dict) and a `<model>.json`
+sidecar (training config, corpus digest, metrics, the .pt's sha256), both written atomically.
+
+Every stage's models go through here, so a checkpoint's sha256 can enter the cache keys of the
+stages that use it.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from scenemotion.digest import sha256_file
+from scenemotion.errors import CheckpointError
+from scenemotion.io.atomic import write_bytes_atomic, write_json_atomic
+
+FORMAT = "scenemotion.checkpoint/1"
+
+
+def save_checkpoint(model: torch.nn.Module, name: str, out_dir: str | Path, init: dict[str, Any],
+                    sidecar: dict[str, Any]) -> Path:
+    """Write `<out_dir>/<name>.pt` and `<name>.json`; returns the .pt path."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    torch.save({"format": FORMAT, "class": type(model).__name__, "init": init, "state": model.state_dict()}, buf)
+    path = out_dir / f"{name}.pt"
+    write_bytes_atomic(path, buf.getvalue())
+    write_json_atomic(out_dir / f"{name}.json", {"format": FORMAT, "model": name, "sha256": sha256_file(path),
+                                                  **sidecar})
+    return path
+
+
+def load_checkpoint(path: Path, cls: type, what: str, hint: str) -> tuple[torch.nn.Module, str]:
+    """The model of class `cls` stored at `path` (in eval mode) and the file's sha256.
+
+    A missing or unusable file raises CheckpointError naming it, with `hint` saying how to train one.
+    """
+    if not path.exists():
+        raise CheckpointError(path, f"{what} checkpoint not found", hint)
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=False)
+        if blob.get("format") != FORMAT or blob.get("class") != cls.__name__:
+            raise ValueError(f"expected a {cls.__name__} in format {FORMAT}")
+        model = cls(**blob["init"])
+        model.load_state_dict(blob["state"])
+    except (OSError, RuntimeError, ValueError, KeyError, TypeError, EOFError) as exc:
+        raise CheckpointError(path, f"is not a usable checkpoint ({type(exc).__name__}: {exc})", hint) from exc
+    model.eval()
+    return model, sha256_file(path)
+
+
+def resolve_checkpoint_dir(checkpoint_dir: str | Path) -> Path:
+    """`checkpoint_dir` as given, or, when it is relative and absent, relative to the repository root
+    (so the shipped `data/checkpoints` is found from any working directory)."""
+    d = Path(checkpoint_dir)
+    if not d.is_absolute() and not d.exists():
+        repo = Path(__file__).resolve().parents[2] / d
+        if repo.exists():
+            return repo
+    return d
+
+
+def read_sidecar(checkpoint_dir: str | Path, name: str) -> dict[str, Any]:
+    """The JSON sidecar of checkpoint `name`."""
+    return json.loads((resolve_checkpoint_dir(checkpoint_dir) / f"{name}.json").read_text())
