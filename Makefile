@@ -20,8 +20,11 @@ $(STAMP):
 	@rm -f $(VENV)/.installed-*
 	@touch $@
 
+# the stages that exist so far, on the shipped sample rooms: preprocess, anchors, planned paths
 demo: setup
 	$(VENV)/bin/scenemotion preprocess data/scenes/living_0.ply data/scenes/bedroom_0.ply data/scenes/apartment_0.ply --cache $(CACHE)
+	$(VENV)/bin/scenemotion anchors data/scenes/apartment_0.ply --actions sit,lie,stand --samples 3 --seed 0 --out $(OUT)/anchors --cache $(CACHE)
+	$(VENV)/bin/scenemotion plan data/scenes/apartment_0.ply --from 2.4,0.4 --to 6.0,3.7 --paths 5 --method neural --seed 0 --out $(OUT)/paths --cache $(CACHE)
 
 test: setup
 	$(PY) -m pytest
