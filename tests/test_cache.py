@@ -120,3 +120,17 @@ def test_cli_second_run_is_a_cache_hit_and_says_so(table_room, tmp_path):
     assert "cache hit" in second.stdout
     for out in (first.stdout, second.stdout):
         assert "walkable area" in out and "grid shape" in out and "scene digest" in out
+
+
+def test_float_grids_are_stored_with_zstd_and_byte_stream_split_and_no_dictionary(table_room, tmp_path):
+    import pyarrow.parquet as pq
+
+    preprocess_scene(table_room, FAST, cache_root=tmp_path)
+    for name in ("sdf.parquet", "maps.parquet", "bps.parquet"):
+        meta = pq.ParquetFile(next(tmp_path.rglob(name))).metadata.row_group(0)
+        columns = [meta.column(i) for i in range(meta.num_columns)]
+        grids = [c for c in columns if c.path_in_schema.endswith(".list.element") and c.physical_type == "FLOAT"]
+        assert grids, name
+        for c in grids:
+            assert c.compression == "ZSTD" and "BYTE_STREAM_SPLIT" in c.encodings, (name, c.path_in_schema)
+        assert not any(c.has_dictionary_page for c in columns), name

@@ -100,12 +100,17 @@ def inside_on_grid(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec, dist
     cgrid = np.stack(np.meshgrid(*[spec.origin[d] + spec.voxel_m * coarse_idx[d] for d in range(3)],
                                  indexing="ij"), -1).reshape(-1, 3)
     w_coarse = winding_number(vertices, faces, cgrid).reshape([len(i) for i in coarse_idx])
-    interp = RegularGridInterpolator(coarse_idx, w_coarse)
-    fine = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1).reshape(-1, 3)
-    w = interp(fine)
-    unsure = (dist <= np.sqrt(3.0) * spec.voxel_m * 1.01) | (np.abs(w - 0.5) < _AMBIGUOUS_W)
-    if unsure.any():
-        w[unsure] = winding_number(vertices, faces, spec.points()[unsure])
+    unsure = dist <= np.sqrt(3.0) * spec.voxel_m * 1.01
+    far = np.flatnonzero(~unsure)
+    w = np.empty(len(dist))
+    w[far] = RegularGridInterpolator(coarse_idx, w_coarse)(np.stack(np.unravel_index(far, shape), axis=-1))
+    unsure[far] = np.abs(w[far] - 0.5) < _AMBIGUOUS_W
+    idx = np.flatnonzero(unsure)
+    if len(idx):
+        ijk = np.stack(np.unravel_index(idx, shape), axis=-1)
+        # the same float32 positions as spec.points()
+        pts = np.stack([spec.axis(d).astype(np.float32)[ijk[:, d]] for d in range(3)], axis=-1)
+        w[idx] = winding_number(vertices, faces, pts)
     return w > 0.5
 
 

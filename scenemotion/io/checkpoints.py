@@ -7,14 +7,13 @@ stages that use it.
 
 from __future__ import annotations
 
+import hashlib
 import io
-import json
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from scenemotion.digest import sha256_file
 from scenemotion.errors import CheckpointError
 from scenemotion.io.atomic import write_bytes_atomic, write_json_atomic
 
@@ -29,9 +28,10 @@ def save_checkpoint(model: torch.nn.Module, name: str, out_dir: str | Path, init
     buf = io.BytesIO()
     torch.save({"format": FORMAT, "class": type(model).__name__, "init": init, "state": model.state_dict()}, buf)
     path = out_dir / f"{name}.pt"
-    write_bytes_atomic(path, buf.getvalue())
-    write_json_atomic(out_dir / f"{name}.json", {"format": FORMAT, "model": name, "sha256": sha256_file(path),
-                                                  **sidecar})
+    data = buf.getvalue()
+    write_bytes_atomic(path, data)
+    write_json_atomic(out_dir / f"{name}.json", {"format": FORMAT, "model": name,
+                                                  "sha256": hashlib.sha256(data).hexdigest(), **sidecar})
     return path
 
 
@@ -43,7 +43,8 @@ def load_checkpoint(path: Path, cls: type, what: str, hint: str) -> tuple[torch.
     if not path.exists():
         raise CheckpointError(path, f"{what} checkpoint not found", hint)
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=False)
+        data = path.read_bytes()
+        blob = torch.load(io.BytesIO(data), map_location="cpu", weights_only=False)
         if blob.get("format") != FORMAT or blob.get("class") != cls.__name__:
             raise ValueError(f"expected a {cls.__name__} in format {FORMAT}")
         model = cls(**blob["init"])
@@ -51,7 +52,7 @@ def load_checkpoint(path: Path, cls: type, what: str, hint: str) -> tuple[torch.
     except (OSError, RuntimeError, ValueError, KeyError, TypeError, EOFError) as exc:
         raise CheckpointError(path, f"is not a usable checkpoint ({type(exc).__name__}: {exc})", hint) from exc
     model.eval()
-    return model, sha256_file(path)
+    return model, hashlib.sha256(data).hexdigest()
 
 
 def resolve_checkpoint_dir(checkpoint_dir: str | Path) -> Path:
@@ -63,8 +64,3 @@ def resolve_checkpoint_dir(checkpoint_dir: str | Path) -> Path:
         if repo.exists():
             return repo
     return d
-
-
-def read_sidecar(checkpoint_dir: str | Path, name: str) -> dict[str, Any]:
-    """The JSON sidecar of checkpoint `name`."""
-    return json.loads((resolve_checkpoint_dir(checkpoint_dir) / f"{name}.json").read_text())

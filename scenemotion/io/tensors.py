@@ -32,15 +32,16 @@ def tensor_column(table: pa.Table, name: str) -> np.ndarray:
     return column.to_numpy_ndarray()
 
 
-def _numeric(t: pa.DataType) -> bool:
-    if isinstance(t, pa.ExtensionType):
+def _split_leaves(name: str, t: pa.DataType) -> list[str]:
+    """Parquet leaf paths under a column that byte_stream_split can encode (floats, int32, int64)."""
+    if isinstance(t, pa.BaseExtensionType):
         t = t.storage_type
     if pa.types.is_fixed_size_list(t) or pa.types.is_list(t):
-        return _numeric(t.value_type)
-    return pa.types.is_floating(t) or pa.types.is_int32(t) or pa.types.is_int64(t)
+        return _split_leaves(f"{name}.list.element", t.value_type)
+    return [name] if pa.types.is_floating(t) or pa.types.is_int32(t) or pa.types.is_int64(t) else []
 
 
 def write_parquet(table: pa.Table, sink: str | BinaryIO) -> None:
     """Write with the project's options; byte_stream_split on every float/int32/int64 column (strings cannot)."""
-    split = [f.name for f in table.schema if _numeric(f.type)]
+    split = [leaf for f in table.schema for leaf in _split_leaves(f.name, f.type)]
     pq.write_table(table, sink, use_byte_stream_split=split or False, **PARQUET_OPTIONS)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from scenemotion.datasets.corpus.gait import RigGeometry, walk
-from scenemotion.datasets.corpus.kinematics import slerp_rotations, smoothstep, yaw_matrix
+from scenemotion.datasets.corpus.kinematics import heading_yaw, slerp_rotations, smoothstep, yaw_matrix
 from scenemotion.datasets.corpus.paths import NoPathError, corpus_path, nearest_walkable, walkable_components
 from scenemotion.datasets.corpus.placement import Placement, Poser, place
 from scenemotion.datasets.corpus.poses import (
@@ -111,20 +111,24 @@ class RoomEpisodes:
         self.body_radius_m = body_radius_m
         self.rig = RigGeometry.from_joints(poser.joint_names, poser.rest_joints)
         self.components = walkable_components(self.floor)
+        if self.components.max() == 0:
+            raise NoPathError(f"{pre.scene_digest[:12]} ({layout.kind} room): no walkable floor for the corpus; "
+                              "check the room mesh and the body radius")
         self.main_component = np.bincount(self.components.reshape(-1))[1:].argmax() + 1
+        self.main_mask = self.components == self.main_component
+        self.main_cells = np.argwhere(self.main_mask)
         self.seats = [i for i in layout.items if i.label in ("chair", "sofa", "bed") and i.surface_height_m]
         self.beds = [i for i in layout.items if i.label in ("bed", "sofa") and i.surface_height_m]
 
     # ---- where --------------------------------------------------------------------------
 
     def _walkable_near(self, xy: np.ndarray, within_m: float = 0.45) -> np.ndarray | None:
-        cell = nearest_walkable(self.floor, xy, self.components == self.main_component)
+        cell = nearest_walkable(self.floor, xy, self.main_mask)
         centre = self.floor.center_of(cell)
         return centre if np.linalg.norm(centre - xy) <= within_m else None
 
     def random_floor_spot(self, rng: np.random.Generator) -> np.ndarray:
-        cells = np.argwhere(self.components == self.main_component)
-        return self.floor.center_of(cells[rng.integers(len(cells))])
+        return self.floor.center_of(self.main_cells[rng.integers(len(self.main_cells))])
 
     def seat_site(self, item: FurnitureItem, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
         """(seat point xy, facing direction, yaw) for sitting on `item`; bed edges face out of a long side."""
@@ -135,7 +139,7 @@ class RoomEpisodes:
             side = lateral if rng.random() < 0.5 else -lateral
             along = rng.uniform(-0.2, 0.2) * d
             point = c + side * (w / 2 - 0.25) + f * along
-            return point, side, float(np.arctan2(side[0], -side[1]))
+            return point, side, float(heading_yaw(side))
         spread = 0.3 * max(w - 0.6, 0.0) if item.label == "sofa" else 0.0
         point = c + lateral * rng.uniform(-spread, spread) - f * 0.1 * d
         return point, f, float(item.yaw_rad)
@@ -185,7 +189,7 @@ class RoomEpisodes:
         here = start.transl[:2]
         if np.linalg.norm(xy - here) < 0.3:
             return
-        path = corpus_path(self.floor, here, xy, self.body_radius_m, rng)
+        path = corpus_path(self.floor, here, xy, self.body_radius_m, rng, components=self.components)
         yaw = float(np.arctan2(-start.root[0, 1], start.root[0, 0]))
         w = walk(path, self.floor_z, yaw, self.poser.bone_names, self.rig, rng, fps=self.fps)
         first = State(w.local[0], w.root[0], w.transl[0])
@@ -214,7 +218,7 @@ class RoomEpisodes:
         approach = self._walkable_near(seat.transl[:2] + facing * APPROACH_M)
         if approach is None:
             return None
-        yaw = float(np.arctan2(facing[0], -facing[1]))
+        yaw = float(heading_yaw(facing))
         self._walk_to(track, approach, rng)
         return (approach, yaw) if self._stand_up_to(track, approach, yaw, rng, "stand") else None
 

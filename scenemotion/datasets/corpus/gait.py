@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scenemotion.datasets.corpus.kinematics import heading_yaw, smoothstep, two_bone_ik, yaw_matrix
+from scenemotion.datasets.corpus.kinematics import heading_yaw, rotations_about_x, smoothstep, two_bone_ik, yaw_matrix
 from scenemotion.datasets.corpus.paths import resample
 from scenemotion.datasets.corpus.poses import axis_rotation, stand_pose
 
@@ -63,8 +63,6 @@ class WalkFrames:
     root: np.ndarray
     transl: np.ndarray
     local: np.ndarray
-    stance: np.ndarray  # (T, 2) bool: left, right foot planted
-    ankles: np.ndarray  # (T, 2, 3) ankle targets in the world
 
 
 def _speed_profile(length_m: float, speed: float, fps: float, ease_s: float = 0.6) -> np.ndarray:
@@ -117,7 +115,6 @@ def walk(path_xy: np.ndarray, floor_z: float, start_yaw: float, bone_names: tupl
     ankles = {s: np.zeros((T, 3)) for s in "LR"}
     foot_yaw = {s: np.zeros(T) for s in "LR"}
     lift = {s: np.zeros(T) for s in "LR"}
-    stance = {s: np.ones(T, dtype=bool) for s in "LR"}
     prev = {"L": 0.0, "R": 0.0}  # arc length of each foot's current footstep (both start at 0)
     for s in "LR":
         ankles[s][:] = foot_world(0.0, s)
@@ -132,14 +129,12 @@ def walk(path_xy: np.ndarray, floor_z: float, start_yaw: float, bone_names: tupl
             lo, hi = 0.0, min(length, step / 2)
         src, dst = foot_world(prev[side], side), foot_world(target, side)
         src_yaw, dst_yaw = at(np.array([prev[side]]))[1][0], at(np.array([target]))[1][0]
-        frames = np.flatnonzero(sigma >= lo)
-        for f in frames:
-            u = 1.0 if hi <= lo else float(np.clip((sigma[f] - lo) / (hi - lo), 0, 1))
-            e = smoothstep(np.array(u))
-            ankles[side][f] = src + e * (dst - src)
-            foot_yaw[side][f] = src_yaw + e * (dst_yaw - src_yaw)
-            lift[side][f] = style.lift_m * np.sin(np.pi * u) if 0 < u < 1 else 0.0
-            stance[side][f] = not (0 < u < 1)
+        frames = np.flatnonzero(sigma >= lo)  # from this swing on (later swings overwrite their own frames)
+        u = np.ones(len(frames)) if hi <= lo else np.clip((sigma[frames] - lo) / (hi - lo), 0, 1)
+        e = smoothstep(u)
+        ankles[side][frames] = src + e[:, None] * (dst - src)
+        foot_yaw[side][frames] = src_yaw + e * (dst_yaw - src_yaw)
+        lift[side][frames] = np.where((u > 0) & (u < 1), style.lift_m * np.sin(np.pi * u), 0.0)
         prev[side] = target
 
     # pelvis: lower while walking, bobbing twice per stride, with the ease of the speed profile
@@ -172,8 +167,5 @@ def walk(path_xy: np.ndarray, floor_z: float, start_yaw: float, bone_names: tupl
         # arms swing opposite to the leg on the same side
         swing = style.arm_swing_deg * moving * np.sin(phase) * sign  # positive about +x swings back
         upper = local[:, index[f"upperarm01.{side}"]]
-        local[:, index[f"upperarm01.{side}"]] = np.einsum("tij,tjk->tik", np.stack(
-            [axis_rotation("x", a_) for a_ in swing]), upper)
-    return WalkFrames(root=root, transl=transl, local=local,
-                      stance=np.stack([stance["L"], stance["R"]], axis=1),
-                      ankles=np.stack([ankles["L"], ankles["R"]], axis=1))
+        local[:, index[f"upperarm01.{side}"]] = np.einsum("tij,tjk->tik", rotations_about_x(swing), upper)
+    return WalkFrames(root=root, transl=transl, local=local)

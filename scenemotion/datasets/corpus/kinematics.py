@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from scenemotion.datasets.corpus.poses import axis_rotation
 
 
 def yaw_matrix(yaw: np.ndarray) -> np.ndarray:
@@ -14,6 +13,16 @@ def yaw_matrix(yaw: np.ndarray) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     out = np.zeros(yaw.shape + (3, 3))
     out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1], out[..., 2, 2] = c, -s, s, c, 1.0
+    return out
+
+
+def rotations_about_x(degrees: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) rotations about +x by `degrees` (T,): `axis_rotation("x", .)` for many angles at once."""
+    a = np.deg2rad(np.asarray(degrees, dtype=np.float64))
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros(a.shape + (3, 3))
+    out[..., 0, 0] = 1.0
+    out[..., 1, 1], out[..., 1, 2], out[..., 2, 1], out[..., 2, 2] = c, -s, s, c
     return out
 
 
@@ -65,7 +74,7 @@ def two_bone_ik(thigh: np.ndarray, shin: np.ndarray, target: np.ndarray) -> tupl
     k = np.arccos(np.clip(c, -1.0, 1.0)) - delta
     k = np.where(k < 0, k + 2 * np.pi, k)
     k = np.where(k > np.pi, 0.0, k)  # numerical guard: straight leg
-    knee = np.stack([axis_rotation("x", np.rad2deg(a)) for a in np.atleast_1d(k)])
+    knee = rotations_about_x(np.rad2deg(np.atleast_1d(k)))
     limb = thigh[None] + np.einsum("tij,j->ti", knee, shin)
     lateral = np.broadcast_to(np.array([1.0, 0.0, 0.0]), limb.shape)
     hip = _frames(target, lateral) @ np.swapaxes(_frames(limb, lateral), -1, -2)

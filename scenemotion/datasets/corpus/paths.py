@@ -81,12 +81,14 @@ def grid_graph(cost: np.ndarray, cell_m: float) -> sparse.csr_matrix:
 
 
 def corpus_path(floor: FloorMaps, start_xy: np.ndarray, goal_xy: np.ndarray, body_radius_m: float,
-                rng: np.random.Generator, style: PathStyle = PathStyle()) -> np.ndarray:
+                rng: np.random.Generator, style: PathStyle = PathStyle(),
+                components: np.ndarray | None = None) -> np.ndarray:
     """A smooth, clearance-seeking, seed-varied walking path (P, 2) in metres from start to goal.
 
     Both ends snap to the nearest walkable cell; the polyline is resampled every `style.step_m`.
+    `components` (from `walkable_components`) saves recomputing them for every path of a room.
     """
-    components = walkable_components(floor)
+    components = walkable_components(floor) if components is None else components
     start = nearest_walkable(floor, start_xy)
     comp = components[tuple(start)]
     goal = nearest_walkable(floor, goal_xy, components == comp)

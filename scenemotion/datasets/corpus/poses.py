@@ -53,12 +53,6 @@ class Pose:
         self.rotations[self.bone_names.index(bone)] = rotation
         return self
 
-    def get(self, bone: str) -> np.ndarray:
-        return self.rotations[self.bone_names.index(bone)]
-
-    def copy(self) -> "Pose":
-        return Pose(self.bone_names, self.rotations.copy())
-
 
 def _spread(pose: Pose, bones: tuple[str, ...], x: float = 0.0, y: float = 0.0, z: float = 0.0) -> None:
     """Spread a rotation evenly over a chain of bones (a lean over the five spine bones)."""
