@@ -9,7 +9,7 @@ OUT    ?= out
 
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: setup demo test test-slow test-all bench rooms corpus clean
+.PHONY: setup demo test test-slow test-all bench rooms corpus train clean
 
 setup: $(STAMP)
 
@@ -20,11 +20,10 @@ $(STAMP):
 	@rm -f $(VENV)/.installed-*
 	@touch $@
 
-# the stages that exist so far, on the shipped sample rooms: preprocess, anchors, planned paths
+# the whole pipeline on a shipped sample room with the shipped checkpoints: 2 people doing sit, lie, stand
 demo: setup
-	$(VENV)/bin/scenemotion preprocess data/scenes/living_0.ply data/scenes/bedroom_0.ply data/scenes/apartment_0.ply --cache $(CACHE)
-	$(VENV)/bin/scenemotion anchors data/scenes/apartment_0.ply --actions sit,lie,stand --samples 3 --seed 0 --out $(OUT)/anchors --cache $(CACHE)
-	$(VENV)/bin/scenemotion plan data/scenes/apartment_0.ply --from 2.4,0.4 --to 6.0,3.7 --paths 5 --method neural --seed 0 --out $(OUT)/paths --cache $(CACHE)
+	$(VENV)/bin/scenemotion populate data/scenes/apartment_0.ply --actions sit,lie,stand --samples 2 --seed 0 --out $(OUT) --cache $(CACHE)
+	@echo "outputs: $(OUT)/apartment_0/sit-lie-stand_seed0/sample_*/{motion.npz,preview.png,motion.glb}, $(OUT)/report.json, $(OUT)/frames/"
 
 test: setup
 	$(PY) -m pytest
@@ -44,6 +43,12 @@ bench: setup
 # the default training corpus (6 rooms x 3 min); the tests build a much smaller one themselves
 corpus: setup
 	$(VENV)/bin/scenemotion corpus build --out corpus --cache $(CACHE)
+
+# retrain every network on the corpus (checkpoints + sidecars into data/checkpoints)
+train: corpus
+	$(PY) -m scenemotion.anchors.train --corpus corpus --cache $(CACHE)
+	$(PY) -m scenemotion.planning.train --corpus corpus --cache $(CACHE)
+	$(PY) -m scenemotion.completion.train --corpus corpus --cache $(CACHE)
 
 rooms: setup
 	$(PY) scripts/make_sample_rooms.py

@@ -1,7 +1,7 @@
 """The `scenemotion` command line: thin wrappers over the library, one line per error, exit code 2.
 
-Commands: `preprocess` (scene → cached SDF, maps, BPS) and `make-room` (procedural furnished room).
-Later stages add their own commands here.
+Commands: `populate` (the whole pipeline), `preprocess` (scene → cached SDF, maps, BPS), `make-room`
+(procedural furnished room), `corpus build` (training corpus), `anchors` (stage 1), `plan` (stage 2).
 """
 
 from __future__ import annotations
@@ -231,6 +231,52 @@ def plan_command(
     for k, p in enumerate(result):
         console.print(f"path {k}  {p.length_m:5.2f} m  {len(p.xy)} samples")
     console.print(f"paths      {npz}\n           {js}\nplot       {png}")
+
+
+@app.command("populate")
+@_user_errors
+def populate_command(
+    scene: Path = typer.Argument(..., help="Scene mesh (PLY/OBJ/GLB/OFF), optionally with its .labels.json."),
+    actions: str = typer.Option("sit,lie,stand", "--actions", help="Comma-separated action sequence, in order."),
+    samples: int = typer.Option(1, "--samples", help="Independent samples K (people) of the sequence."),
+    seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
+    out: Path = typer.Option(Path("out"), "--out", help="Output folder (see README: Outputs of populate)."),
+    cache: str = typer.Option(None, "--cache", help="Scene cache root (default $SCENEMOTION_CACHE)."),
+    no_optimize: bool = typer.Option(False, "--no-optimize", help="Skip the motion optimisation."),
+    export_vertices: bool = typer.Option(False, "--export-vertices", help="Also store body vertices and faces."),
+    up: str = typer.Option("z", "--up", help="Up axis of the input file: z or y."),
+    checkpoints: Path = typer.Option(None, "--checkpoints", help="Folder of all checkpoints (default data/checkpoints)."),
+    plan_method: str = typer.Option("neural", "--plan-method", help="neural, standard, random or shared."),
+    completion_method: str = typer.Option("ours", "--completion-method", help="ours, ours_star or linear."),
+    no_preview: bool = typer.Option(False, "--no-preview", help="Skip preview.png."),
+    no_glb: bool = typer.Option(False, "--no-glb", help="Skip motion.glb."),
+) -> None:
+    """The whole pipeline: people doing ACTIONS in SCENE — anchors, paths, completed and optimised motion."""
+    import time
+
+    from scenemotion.config import DEFAULT_POPULATE
+    from scenemotion.pipeline.populate import populate
+
+    config = DEFAULT_POPULATE.replace(
+        preprocess=DEFAULT_PREPROCESS.replace(up=_up_axis(up)), plan_method=plan_method,
+        completion_method=completion_method, optimize=not no_optimize, export_vertices=export_vertices,
+        preview=not no_preview, glb=not no_glb)
+    if checkpoints:
+        config = config.with_checkpoints(str(checkpoints))
+    wanted = [a for a in actions.split(",") if a.strip()]
+    t0 = time.perf_counter()
+
+    def on_stage(stage: str, k: int) -> None:
+        console.print(f"[dim]{time.perf_counter() - t0:6.1f} s[/]  sample {k}: {stage}")
+
+    result = populate(scene, wanted, samples, seed, config, out=out, cache_root=cache or default_cache_dir(),
+                      on_stage=on_stage)
+    for r in result.samples:
+        m = r.metrics
+        console.print(f"sample {r.index}  {m['frames']} frames ({m['duration_s']:.1f} s), path {m['path_length_m']:.2f} m, "
+                      f"non-collision {m['non_collision']:.4f}, foot skate {m['foot_skate_mps']:.3f} m/s  → {r.folder}")
+    console.print(f"report     {out / 'report.json'}\nframes     {out / 'frames'}")
+    console.print(f"time       {result.report['timings_s']['total']:.1f} s")
 
 
 def _floats(value: str, flag: str, n: int) -> list[float]:

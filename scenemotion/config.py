@@ -252,3 +252,139 @@ class PlanConfig(_Config):
 
 DEFAULT_PLAN = PlanConfig()
 
+
+
+@dataclass(frozen=True)
+class CompletionConfig(_Config):
+    """Stage 3 motion completion (paper §3.4 and supplement): Path Refiner + Motion Synthesizer.
+
+    Each planned path is split into pieces of about `piece_length_m`; every split point gets an
+    intermediate "walk" anchor; each piece is completed in `frames` (M) frames by the networks.
+    """
+
+    frames: int = 60  #: M, frames per piece (paper: 60)
+    fps: float = 30.0
+    piece_length_m: float = 1.6  #: target path length of one piece; paths split into equal pieces near this
+    intermediate_action: str = "walk"  #: action label of the intermediate anchors at split points
+    scene_points: int = 256  #: points of the local scene context (PointNet input)
+    context_half_m: float = 1.5  #: scene points come from a box of ±this around the piece centre (x, y)
+    hold_frames: int = 15  #: frames the body rests at each interaction anchor before and after moving
+    path_refiner: bool = True  #: False gives the paper's "Ours*" (the planned path is used as is)
+    seam_blend_frames: int = 8  #: frames on each side of a join that are blended for continuity
+    checkpoint_dir: str = "data/checkpoints"  #: where `completion.pt` lives
+
+    def __post_init__(self) -> None:
+        if self.frames < 4 or not self.fps > 0 or not self.piece_length_m > 0:
+            raise ConfigError("CompletionConfig: frames >= 4, fps > 0 and piece_length_m > 0")
+        if self.scene_points < 1 or self.hold_frames < 0 or self.seam_blend_frames < 0:
+            raise ConfigError("CompletionConfig: scene_points >= 1, hold_frames >= 0, seam_blend_frames >= 0")
+
+
+DEFAULT_COMPLETION = CompletionConfig()
+
+
+@dataclass(frozen=True)
+class MotionOptimConfig(_Config):
+    """Motion optimisation after completion (supplement; Wang et al. 2021): Adam on the whole sequence.
+
+    Terms (`scenemotion.optimize.losses`): stance feet on the ground and not sliding, scene penetration
+    (SDF; the floor as a half-space), smoothness (second differences), fidelity to the synthesized
+    trajectory and pose, and the anchors (pinned by default, else the w_anchor term).
+    """
+
+    iterations: int = 100  #: paper: 100
+    lr: float = 1e-2  #: paper: 1e-2
+    w_foot_contact: float = 100.0  #: m² gap of stance soles; 1 left stance feet up to 6 cm off the floor
+    w_foot_skate: float = 1.0
+    w_penetration: float = 10.0
+    w_smooth: float = 1.0
+    w_fidelity: float = 1.0
+    w_anchor: float = 1000.0  #: with pin_anchors=False: a mean over the few anchor frames, holds them to ~1 mm
+    w_pose_fidelity: float = 0.1  #: keeps the pose code near the synthesized one
+    stance_speed_mps: float = 0.25  #: a foot slower than this (before optimisation) is in stance
+    stance_height_m: float = 0.05  #: ... and at most this far above the floor
+    penetration_vertex_stride: int = 4  #: every n-th body vertex (plus the soles) enters the penetration term
+    penetration_contact_tolerance_m: float = 0.02  #: buttocks and back may sink this far into seats and beds
+    residual_sigma_frames: float = 2.0  #: residuals are smoothed in time by a Gaussian of this sigma (0: per frame)
+    pin_anchors: bool = True  #: anchor frames keep their input exactly (else only the w_anchor term holds them)
+
+    def __post_init__(self) -> None:
+        if (self.iterations < 0 or not self.lr > 0 or self.penetration_vertex_stride < 1
+                or self.penetration_contact_tolerance_m < 0 or self.stance_speed_mps < 0
+                or self.residual_sigma_frames < 0):
+            raise ConfigError("MotionOptimConfig: iterations >= 0, lr > 0, penetration_vertex_stride >= 1, "
+                              "penetration_contact_tolerance_m, stance_speed_mps, residual_sigma_frames >= 0")
+
+
+DEFAULT_MOTION_OPTIM = MotionOptimConfig()
+
+
+@dataclass(frozen=True)
+class PopulateConfig(_Config):
+    """The main job (`scenemotion populate`): every stage's config plus which variant of each stage runs.
+
+    Its digest covers every nested config, so any change of a default reaches the cache keys.
+    """
+
+    preprocess: PreprocessConfig = PreprocessConfig()
+    body: BodyConfig = BodyConfig()
+    anchors: AnchorConfig = AnchorConfig()
+    plan: PlanConfig = PlanConfig()
+    completion: CompletionConfig = CompletionConfig()
+    optim: MotionOptimConfig = MotionOptimConfig()
+    plan_method: str = "neural"  #: neural | standard | random | shared (Table 2)
+    completion_method: str = "ours"  #: ours | ours_star (no Path Refiner) | linear (Table 3 baseline)
+    optimize: bool = True  #: run the motion optimisation
+    export_vertices: bool = False  #: also store body vertices (T, V, 3) and faces in motion.npz
+    preview: bool = True  #: write preview.png per sample
+    glb: bool = True  #: write motion.glb (animated body in the room) per sample
+
+    def __post_init__(self) -> None:
+        if self.plan_method not in ("neural", "standard", "random", "shared"):
+            raise ConfigError(f"PopulateConfig.plan_method={self.plan_method!r}: use neural, standard, random or shared")
+        if self.completion_method not in ("ours", "ours_star", "linear"):
+            raise ConfigError(f"PopulateConfig.completion_method={self.completion_method!r}: use ours, ours_star or linear")
+
+    def with_checkpoints(self, checkpoint_dir: str) -> "PopulateConfig":
+        """The same config with every stage reading its checkpoints from `checkpoint_dir`."""
+        return dataclasses.replace(self, anchors=self.anchors.replace(checkpoint_dir=checkpoint_dir),
+                                   plan=self.plan.replace(checkpoint_dir=checkpoint_dir),
+                                   completion=self.completion.replace(checkpoint_dir=checkpoint_dir))
+
+
+DEFAULT_POPULATE = PopulateConfig()
+
+
+@dataclass(frozen=True)
+class CompletionTrainConfig(_Config):
+    """Training of the stage-3 networks (Path Refiner + Motion Synthesizer) end to end on corpus clips.
+
+    Clip length, scene points and context box come from `CompletionConfig` (frames, scene_points,
+    context_half_m). Architecture: width 256 and a 32-d latent as in the paper, `layers` Transformer
+    layers per encoder / decoder (paper: 8) over tokens of `patch` frames each (see README).
+    """
+
+    clip_stride: int = 10  #: frames from one clip's start to the next within a sequence
+    steps: int = 1250  #: Adam steps (the shipped checkpoint: about 22 min on one busy CPU thread)
+    batch: int = 32
+    lr: float = 3e-4  #: peak learning rate (linear warm-up, then cosine decay to 10 %)
+    warmup_steps: int = 100
+    grad_clip: float = 1.0  #: max global gradient norm
+    kl_weight: float = 1e-3  #: weight of each CVAE's KL (nats, summed over the latent) against the normalised MSE
+    vel_weight: float = 1.0  #: weight of the frame-difference (velocity) reconstruction term
+    width: int = 256  #: model width (paper)
+    latent: int = 32  #: latent size (paper)
+    layers: int = 2  #: Transformer layers per encoder and per decoder (paper: 8)
+    heads: int = 4
+    ff: int = 512  #: feed-forward width of each Transformer layer
+    patch: int = 3  #: frames per Transformer token (1 = one token per frame, as ACTOR)
+    dropout: float = 0.1
+    eval_clips: int = 256  #: test clips for the sampled-motion and per-joint metrics (all test clips for the rest)
+    threads: int = 1  #: torch threads (one is faster than two on the shared, busy cores)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.steps < 0 or self.batch < 1 or not self.lr > 0 or self.clip_stride < 1:
+            raise ConfigError("CompletionTrainConfig: steps >= 0, batch >= 1, lr > 0 and clip_stride >= 1")
+        if self.kl_weight < 0 or self.vel_weight < 0 or self.layers < 1 or self.patch < 1 or self.threads < 1:
+            raise ConfigError("CompletionTrainConfig: kl_weight, vel_weight >= 0; layers, patch, threads >= 1")

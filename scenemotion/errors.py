@@ -121,3 +121,7 @@ class UnreachableError(ScenemotionError):
         self.goal = goal
         super().__init__(f"no walkable route from {start} to {goal} ({problem}); move an end onto the floor, "
                          f"shrink the avoid-regions or check the scene's walkability map")
+
+
+class MetricInputError(ScenemotionError):
+    """An array given to a metric has the wrong shape, is empty or holds NaN/inf."""

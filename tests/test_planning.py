@@ -9,10 +9,10 @@ from scipy.sparse import csgraph
 
 from scenemotion.config import DEFAULT_PLAN, DEFAULT_PREPROCESS
 from scenemotion.datasets.corpus.paths import grid_graph, on_walkable
-from scenemotion.errors import UnreachableError
+from scenemotion.errors import ConfigError, UnreachableError
 from scenemotion.geometry.bps import BPSFeatures
 from scenemotion.geometry.floor import FloorMaps
-from scenemotion.planning import GridSearch, NeuralMapper, Planner, plan
+from scenemotion.planning import DIRECTIONS, GridSearch, NeuralMapper, Planner, plan
 from scenemotion.planning.plan import region_mask
 from scenemotion.planning.train import MapperTrainConfig, fit_mapper
 
@@ -85,6 +85,24 @@ def test_astar_length_matches_dijkstra_on_random_grids(corner_cutting: bool) -> 
     assert checked >= 10
 
 
+def _weighted_dijkstra(w: np.ndarray, m: np.ndarray | None, lam: float, s, t) -> float:
+    """Brute-force least cost with edge weights |step| + λ(1 − m[p, k]), no corner cutting."""
+    from scipy.sparse import csr_matrix
+
+    from scenemotion.planning.astar import DIRECTIONS
+    ny = w.shape[1]
+    rows, cols, wts = [], [], []
+    for i, j in np.argwhere(w):
+        for k, (di, dj) in enumerate(DIRECTIONS):
+            qi, qj = i + di, j + dj
+            inside = 0 <= qi < w.shape[0] and 0 <= qj < ny and w[qi, qj]
+            if inside and (di == 0 or dj == 0 or (w[i + di, j] and w[i, j + dj])):
+                rows.append(i * ny + j), cols.append(qi * ny + qj)
+                wts.append(np.hypot(di, dj) + (lam * (1 - m[i, j, k]) if m is not None else 0.0))
+    g = csr_matrix((wts, (rows, cols)), shape=(w.size, w.size))
+    return float(csgraph.dijkstra(g, indices=s[0] * ny + s[1])[t[0] * ny + t[1]])
+
+
 def test_astar_with_feasibility_is_least_cost() -> None:
     """With m the cost g + λ(1 − m) is still minimised exactly (the extra term keeps octile admissible)."""
     rng = np.random.default_rng(2)
@@ -92,21 +110,40 @@ def test_astar_with_feasibility_is_least_cost() -> None:
     m = rng.random((25, 20, 8)).astype(np.float32)
     cells = np.argwhere(w)
     s, t = cells[0], cells[-1]
-    ny = w.shape[1]
-    from scenemotion.planning.astar import DIRECTIONS
-    rows, cols, wts = [], [], []
-    for i, j in cells:
-        for k, (di, dj) in enumerate(DIRECTIONS):
-            qi, qj = i + di, j + dj
-            inside = 0 <= qi < w.shape[0] and 0 <= qj < ny and w[qi, qj]
-            if inside and (di == 0 or dj == 0 or (w[i + di, j] and w[i, j + dj])):
-                rows.append(i * ny + j), cols.append(qi * ny + qj)
-                wts.append(np.hypot(di, dj) + 2.0 * (1 - m[i, j, k]))
-    from scipy.sparse import csr_matrix
-    g = csr_matrix((wts, (rows, cols)), shape=(w.size, w.size))
-    ref = csgraph.dijkstra(g, indices=s[0] * ny + s[1])[t[0] * ny + t[1]]
-    _, cost = GridSearch(w).search(tuple(s), tuple(t), m, 2.0)
+    ref = _weighted_dijkstra(w, m, 2.0, s, t)
+    path, cost = GridSearch(w).search(tuple(s), tuple(t), m, 2.0)
     assert cost == pytest.approx(ref, rel=1e-6)
+    # the reported cost is the cost of the returned cells
+    k = [int(np.flatnonzero((DIRECTIONS == d).all(1))[0]) for d in np.diff(path, axis=0)]
+    steps = np.hypot(*np.diff(path, axis=0).T) + 2.0 * (1 - m[path[:-1, 0], path[:-1, 1], k])
+    assert steps.sum() == pytest.approx(cost, rel=1e-6)
+
+
+def test_one_search_object_answers_many_mixed_queries_like_fresh_ones() -> None:
+    """Buffers are reused across queries (generation stamps, heap left empty): a long mixed sequence of
+    queries — with and without m, several λ, unreachable goals in between — each gives the brute-force cost."""
+    rng = np.random.default_rng(7)
+    w = rng.random((30, 24)) > 0.35
+    ms = [None, rng.random((30, 24, 8)).astype(np.float32), rng.random((30, 24, 8)).astype(np.float32)]
+    gs = GridSearch(w)
+    cells = np.argwhere(w)
+    unreachable = 0
+    for q in range(40):
+        s, t = cells[rng.integers(len(cells))], cells[rng.integers(len(cells))]
+        m, lam = ms[q % 3], (0.0, 3.0, 0.7)[q % 3]
+        ref = _weighted_dijkstra(w, m, lam, s, t)
+        path, cost = gs.search(tuple(s), tuple(t), m, lam)
+        if not np.isfinite(ref):
+            unreachable += 1
+            assert path is None and cost == np.inf
+            continue
+        assert cost == pytest.approx(ref, rel=1e-7, abs=1e-7)
+        assert tuple(path[0]) == tuple(s) and tuple(path[-1]) == tuple(t) and w[path[:, 0], path[:, 1]].all()
+    assert unreachable >= 1  # the sequence did cross unreachable queries
+    with pytest.raises(ConfigError, match="outside"):
+        gs.search((0, 0), (30, 0))
+    with pytest.raises(ConfigError, match="shape"):
+        gs.search((0, 0), (1, 1), np.zeros((3, 3, 8), np.float32), 1.0)
 
 
 def _blocked_room() -> np.ndarray:
@@ -247,3 +284,69 @@ def test_cached_decoder_context_gives_the_same_feasibility() -> None:
                                atol=1e-5)
     m = mapper.feasibility(ctx, z)
     assert m.min() >= 0 and np.allclose(m.max(1), 1.0)
+
+
+class _BoxSDF:
+    """Exact signed distance (m) to an axis-aligned box with centre `c` (3,) and half-extents `e` (3,)."""
+
+    def __init__(self, c, e) -> None:
+        self.c, self.e = np.asarray(c, float), np.asarray(e, float)
+
+    def query(self, points: np.ndarray) -> np.ndarray:
+        q = np.abs(points - self.c) - self.e
+        return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)
+
+
+def test_symmetry_augmentation_equals_the_bps_of_the_transformed_room() -> None:
+    """Training copies under the square's symmetries are exact: the recomputed BPS feature equals the BPS of
+    the room actually rotated / mirrored about the crop centre, built independently (a box moved and
+    re-shaped by hand), and the direction follows the room."""
+    from types import SimpleNamespace
+
+    from scenemotion.geometry.bps import basis_points, bps_encode
+    from scenemotion.planning.train import square_symmetries, transformed_bps
+
+    centre = np.array([2.0, 3.0, 1.0])
+    box_c, box_e = np.array([2.5, 3.2, 0.5]), np.array([0.3, 0.1, 0.5])  # a table-like box beside the crop centre
+    basis = basis_points(256, 0)
+    bps = BPSFeatures(basis=basis, radius_m=1.0, cells=np.zeros((1, 2), np.int32),
+                      centers=centre[None].astype(np.float32), features=np.zeros((1, 256), np.float32))
+    scene = SimpleNamespace(sdf=_BoxSDF(box_c, box_e), bps=bps)
+    syms = square_symmetries()
+    assert len(syms) == 8 and len({a.round().tobytes() for a in syms}) == 8
+    for a in syms:
+        assert np.allclose(a @ a.T, np.eye(2)) and (np.abs(a) == np.abs(a).round()).all()
+        # the room mapped by A about the centre: the box centre moves, a 90° turn swaps its x / y extents
+        moved_c = box_c.copy()
+        moved_c[:2] = centre[:2] + a @ (box_c[:2] - centre[:2])
+        moved_e = box_e.copy()
+        moved_e[:2] = np.abs(a) @ box_e[:2]
+        truth = bps_encode(_BoxSDF(moved_c, moved_e), centre[None], basis, 1.0)
+        np.testing.assert_allclose(transformed_bps(scene, np.array([0]), a), truth, atol=1e-5)
+    assert not np.allclose(transformed_bps(scene, np.array([0]), syms[1]),
+                           transformed_bps(scene, np.array([0]), syms[0]))  # the copies do differ
+
+
+def test_trained_mapper_predicts_directions_from_context_better_than_chance() -> None:
+    """Contexts of two kinds, walked along x in the first and along y in the second (both ways): after a short
+    training the prior's direction distribution beats a uniform guess on fresh contexts (NLL < ln 8) and the
+    line of motion comes out right (axis error far below the 45° of chance)."""
+    from scenemotion.planning.train import evaluate_mapper
+
+    rng = np.random.default_rng(0)
+
+    def data(n: int):
+        kind = rng.integers(0, 2, n)
+        feats = rng.random((n, 32)).astype(np.float32) * 0.3
+        feats[:, 0] += kind  # the context tells the kind
+        sense = rng.choice([-1.0, 1.0], n)
+        dirs = np.where(kind[:, None] == 0, [[1.0, 0.0]], [[0.0, 1.0]]) * sense[:, None]
+        return feats, dirs.astype(np.float32)
+
+    torch.manual_seed(0)
+    mapper = NeuralMapper(n_bps=32, hidden=64, latent=8)
+    untrained = evaluate_mapper(mapper, *data(200))
+    fit_mapper(*data(512), MapperTrainConfig(steps=300, batch=128, lr=3e-3), model=mapper)
+    e = evaluate_mapper(mapper, *data(200))
+    assert e["direction_nll"] < np.log(8) - 0.3 < untrained["direction_nll"] + 0.3
+    assert e["axis_error_deg"] < 15.0 < untrained["axis_error_deg"]

@@ -128,6 +128,10 @@ class AnnyBody(BodyModel):
         self.register_buffer("bind_joints", torch.as_tensor(arrays["bind_joints"], dtype=dtype), persistent=False)
         self.register_buffer("bind_rotations", torch.as_tensor(arrays["bind_rotations"], dtype=dtype),
                              persistent=False)
+        # LBS as one GEMM: vertex v = sum_j,k [G_j | t_j][:, k] w_vj [v_bind; 1]_k; column v holds w_vj [v_bind; 1]_k
+        bind_h = torch.cat([self.bind_vertices, torch.ones_like(self.bind_vertices[:, :1])], 1)  # (V, 4)
+        skin_bind = (self.skin_weights[:, :, None] * bind_h[:, None, :]).reshape(n_vert, -1)  # (V, 4 J)
+        self.register_buffer("skin_bind", skin_bind.T.contiguous(), persistent=False)  # (4 J, V)
 
         self._levels = kinematic_levels(self.parents)
         order = [j for joints, _ in self._levels for j in joints]
@@ -158,8 +162,14 @@ class AnnyBody(BodyModel):
                 arrays = phenotype_arrays(topology, wanted, cache_root)
         return cls(arrays, topology, device)
 
-    def forward_rotmats(self, local: Tensor, root: Tensor, transl: Tensor) -> BodyOutput:
-        """Anny `local-ref` kinematics (H_c = H_p D_c, joint_c = joint_p + H_p offset_c), then LBS from the bind pose."""
+    def forward_rotmats(self, local: Tensor, root: Tensor, transl: Tensor,
+                        vertex_ids: Tensor | None = None) -> BodyOutput:
+        """Anny `local-ref` kinematics (H_c = H_p D_c, joint_c = joint_p + H_p offset_c), then LBS from the bind pose.
+
+        With `vertex_ids (K,)` only those vertices are skinned (the cost of LBS scales with K).
+        """
+        vertex_ids = self.check_vertex_ids(vertex_ids)
+        skin_bind = self.skin_bind if vertex_ids is None else self.skin_bind[:, vertex_ids]  # (4 J, V)
         batch = local.shape[0]
         rotations = [root[:, None]]
         heads = [transl[:, None]]
@@ -173,11 +183,9 @@ class AnnyBody(BodyModel):
         g = h @ self.bind_rotations  # from the bind pose
         t = joints_world - (g @ self.bind_joints[:, :, None]).squeeze(-1)
         transforms = torch.cat([g, t[..., None]], -1)  # (B, J, 3, 4) = [G | t]
-        n_joint = transforms.shape[1]
-        # one GEMM over all states: (V, J) @ (J, B * 12), then each vertex's blended [G | t]
-        blend = (self.skin_weights @ transforms.transpose(0, 1).reshape(n_joint, batch * 12))
-        blend = blend.reshape(-1, batch, 3, 4)  # (V, B, 3, 4)
-        vertices = torch.einsum("vbik,vk->bvi", blend[..., :3], self.bind_vertices) + blend[..., 3].transpose(0, 1)
+        # one GEMM over all states and joints: (3 B, 4 J) @ (4 J, V), rows (b, i), inner (j, k); wide V is fastest
+        rows = transforms.permute(0, 2, 1, 3).reshape(batch * 3, -1)  # (B, 3, J, 4) -> (3 B, 4 J)
+        vertices = (rows @ skin_bind).reshape(batch, 3, -1).transpose(1, 2).contiguous()  # (B, V, 3)
         return BodyOutput(vertices=vertices, joints=joints_world)
 
     def _apply(self, fn, recurse: bool = True):  # keep the level index tensors with the buffers

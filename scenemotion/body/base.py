@@ -30,7 +30,8 @@ class BodyOutput:
 
 
 class BodyModel(torch.nn.Module, abc.ABC):
-    """A batched, differentiable body: `forward(pose (B, D), global_orient (B, 6), transl (B, 3)) -> BodyOutput`.
+    """A batched, differentiable body: `forward(pose (B, D), global_orient (B, 6), transl (B, 3)) -> BodyOutput`,
+    optionally posing only `vertex_ids (K,)` of the mesh.
 
     Subclasses set the attributes below and implement `forward_rotmats`; buffers `faces (F, 3)`,
     `rest_vertices (V, 3)`, `rest_joints (J, 3)` and `skin_weights (V, J)` follow `.to(device)`.
@@ -100,16 +101,37 @@ class BodyModel(torch.nn.Module, abc.ABC):
 
     # ---- posing ----------------------------------------------------------------------------
 
-    def forward(self, pose: Tensor, global_orient: Tensor, transl: Tensor) -> BodyOutput:
-        """Pose code `(B, D)`, 6D orientation `(B, 6)` and root position `(B, 3)` -> world-frame mesh and joints."""
+    def forward(self, pose: Tensor, global_orient: Tensor, transl: Tensor,
+                vertex_ids: Tensor | None = None) -> BodyOutput:
+        """Pose code `(B, D)`, 6D orientation `(B, 6)` and root position `(B, 3)` -> world-frame mesh and joints.
+
+        `vertex_ids (K,)` (optional) poses only those vertices: `vertices` is then `(B, K, 3)`, equal to
+        the full forward's `vertices[:, vertex_ids]`, and cheaper where the model can skin a subset;
+        `joints` are unchanged.
+        """
         self._check_inputs(pose, global_orient, transl)
+        vertex_ids = self.check_vertex_ids(vertex_ids)
         local = pose_code.decode(pose.to(self.dtype))
         root = pose_code.sixd_to_rotmat(global_orient.to(self.dtype))
-        return self.forward_rotmats(local, root, transl.to(self.dtype))
+        return self.forward_rotmats(local, root, transl.to(self.dtype), vertex_ids=vertex_ids)
 
     @abc.abstractmethod
-    def forward_rotmats(self, local: Tensor, root: Tensor, transl: Tensor) -> BodyOutput:
+    def forward_rotmats(self, local: Tensor, root: Tensor, transl: Tensor,
+                        vertex_ids: Tensor | None = None) -> BodyOutput:
         """Same as `forward` with rotation matrices: `local (B, N, 3, 3)` in `bone_names` order, `root (B, 3, 3)`."""
+
+    def check_vertex_ids(self, vertex_ids: Tensor | None) -> Tensor | None:
+        """`vertex_ids` as a `(K,)` long tensor on the body's device, checked to index this mesh (None passes)."""
+        if vertex_ids is None:
+            return None
+        ids = torch.as_tensor(vertex_ids, device=self.device)
+        if ids.dim() != 1 or ids.dtype == torch.bool or ids.is_floating_point() or ids.is_complex():
+            raise BodyInputError(f"vertex_ids must be a (K,) integer tensor of vertex indices, got "
+                                 f"{tuple(ids.shape)} {ids.dtype}; pass e.g. body.parts['soles']")
+        if len(ids) and (int(ids.min()) < 0 or int(ids.max()) >= self.num_vertices):
+            raise BodyInputError(f"vertex_ids must lie in [0, {self.num_vertices}) for {self.name} {self.topology}, "
+                                 f"got [{int(ids.min())}, {int(ids.max())}]")
+        return ids.long()
 
     def _check_inputs(self, pose: Tensor, global_orient: Tensor, transl: Tensor) -> None:
         batch = pose.shape[0] if pose.dim() == 2 else None

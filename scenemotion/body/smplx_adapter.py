@@ -107,8 +107,13 @@ class SMPLXBody(BodyModel):
             self.rest_joints = zero.joints[0] + lift
         self.to(device)
 
-    def forward_rotmats(self, local: Tensor, root: Tensor, transl: Tensor) -> BodyOutput:
-        """SMPL-X LBS (with its pose correctives) in SMPL-X's frame, then rotated to ours and placed by the pelvis."""
+    def forward_rotmats(self, local: Tensor, root: Tensor, transl: Tensor,
+                        vertex_ids: Tensor | None = None) -> BodyOutput:
+        """SMPL-X LBS (with its pose correctives) in SMPL-X's frame, then rotated to ours and placed by the pelvis.
+
+        `vertex_ids (K,)` selects vertices after the full skinning (`smplx` skins the whole mesh).
+        """
+        vertex_ids = self.check_vertex_ids(vertex_ids)
         batch = local.shape[0]
         c = self.to_world
         body_pose = c.T @ local @ c  # our world-aligned axes -> SMPL-X axes
@@ -119,7 +124,8 @@ class SMPLXBody(BodyModel):
             right_hand_pose=self.right_hand_rotmats.expand(batch, -1, -1, -1))
         joints = out.joints[:, :NUM_SKELETON_JOINTS]
         pelvis = joints[:, :1]
-        vertices = (out.vertices - pelvis) @ c.T + transl[:, None]
+        verts = out.vertices if vertex_ids is None else out.vertices[:, vertex_ids]
+        vertices = (verts - pelvis) @ c.T + transl[:, None]
         joints = (joints - pelvis) @ c.T + transl[:, None]
         return BodyOutput(vertices=vertices, joints=joints)
 

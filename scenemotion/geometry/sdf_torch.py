@@ -16,7 +16,7 @@ class TorchSDF:
     """An `SDFGrid` as tensors on `device`; call it on points (..., 3) to get SDF values (...)."""
 
     def __init__(self, grid: SDFGrid, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32):
-        self.values = torch.as_tensor(grid.values, dtype=dtype, device=device).contiguous()
+        self.values = torch.tensor(grid.values, dtype=dtype, device=device).contiguous()  # a copy: cached grids are read-only
         self.origin = torch.as_tensor(grid.spec.origin, dtype=dtype, device=device)
         self.voxel_m = float(grid.spec.voxel_m)
         self.shape = torch.tensor(grid.values.shape, device=device)

@@ -116,6 +116,7 @@ class Planner:
         self._ctx: torch.Tensor | None = None
         self._pre: torch.Tensor | None = None
         self._bps_index: np.ndarray | None = None
+        self._m_index: np.ndarray | None = None
         self.mapper_sha256: str | None = None
 
     # --- feasibility maps m (nx, ny, 8) -------------------------------------------------------
@@ -144,10 +145,16 @@ class Planner:
         return self._ctx
 
     def neural_m(self, z: torch.Tensor) -> np.ndarray:
-        """m (nx, ny, 8) for one latent (latent,): one decoder pass over all BPS cells, then a lookup."""
+        """m (nx, ny, 8) for one latent (latent,): one decoder pass over the BPS cells nearest to a walkable
+        cell (A* reads m only there), then a lookup."""
         if self._pre is None:
-            self._pre = self.mapper.decoder_context(self.contexts())
-        return self.mapper.feasibility_from(self._pre, z)[self.bps_index()]
+            idx = self.bps_index()
+            used = np.unique(idx[self.walkable])
+            remap = np.zeros(len(self.scene.bps.cells), np.int64)
+            remap[used] = np.arange(len(used))
+            self._m_index = remap[idx]
+            self._pre = self.mapper.decoder_context(self.contexts()[used])
+        return self.mapper.feasibility_from(self._pre, z)[self._m_index]
 
     def feasibility(self, method: str, seed: int, n_paths: int) -> list[np.ndarray | None]:
         """One m map per path (None for standard A*), drawn from `seed`."""

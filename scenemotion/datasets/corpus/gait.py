@@ -65,6 +65,23 @@ class WalkFrames:
     local: np.ndarray
 
 
+#: arc length over which a walk turns from the standing yaw to the path's heading
+TURN_IN_M = 0.6
+#: the body turns at most this much per metre walked (sharp path corners and U-turns are rounded off)
+MAX_TURN_DEG_PER_M = 240.0
+
+
+def rate_limited(yaw: np.ndarray, arc: np.ndarray, max_rad_per_m: float) -> np.ndarray:
+    """`yaw` (P,) along arc lengths `arc` (P,), following its target from the first value while changing by
+    at most `max_rad_per_m` per metre walked (the body lags a sharp corner a little, as people do)."""
+    out = np.asarray(yaw, np.float64).copy()
+    ds = np.abs(np.diff(arc))
+    for k in range(1, len(out)):
+        lim = max_rad_per_m * ds[k - 1]
+        out[k] = out[k - 1] + np.clip(yaw[k] - out[k - 1], -lim, lim)
+    return out
+
+
 def _speed_profile(length_m: float, speed: float, fps: float, ease_s: float = 0.6) -> np.ndarray:
     """Arc length (T,) per frame: speed eases up over `ease_s`, cruises, eases down, ending at `length_m`."""
     ease = min(ease_s, length_m / speed)
@@ -89,7 +106,11 @@ def walk(path_xy: np.ndarray, floor_z: float, start_yaw: float, bone_names: tupl
     tangent = np.gradient(path, axis=0)
     tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
     path_yaw = np.unwrap(heading_yaw(tangent))
-    path_yaw += start_yaw - path_yaw[0] + 2 * np.pi * np.round((path_yaw[0] - start_yaw) / (2 * np.pi))
+    path_yaw += 2 * np.pi * np.round((start_yaw - path_yaw[0]) / (2 * np.pi))  # the start yaw's branch
+    # the body faces along the path, turning from its standing yaw over the first TURN_IN_M of the walk
+    turn_m = max(min(TURN_IN_M, 0.5 * length), 1e-6)
+    path_yaw += (start_yaw - path_yaw[0]) * (1.0 - smoothstep(np.clip(arc / turn_m, 0.0, 1.0)))
+    path_yaw = rate_limited(path_yaw, arc, np.radians(MAX_TURN_DEG_PER_M))
 
     def at(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         xy = np.stack([np.interp(s, arc, path[:, k]) for k in range(2)], axis=-1)

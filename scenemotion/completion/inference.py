@@ -1,0 +1,334 @@
+"""Stage 3 at inference (supplement, "inference"): a whole sequence of anchors and planned paths → one motion.
+
+Each planned path is split into pieces of about equal length (`CompletionConfig.piece_length_m`); every
+split point gets an intermediate "walk" anchor (pose from the anchor pose CVAE, placed on the path with
+the path's heading); the Path Refiner + Motion Synthesizer complete every piece in M frames, all pieces
+of a sequence in one batched call; the pieces are moved to the world, pinned to their end anchors and
+joined with a short blend so position, velocity and pose stay continuous across the joins. The body
+rests `hold_frames` at each interaction anchor. `method="linear"` is the baseline of Table 3: the
+planned path as trajectory and poses interpolated linearly between the anchors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Sequence
+
+import numpy as np
+import torch
+from scipy import ndimage
+
+from scenemotion.anchors.actions import ANCHOR_ACTIONS, CONTACT_PART, one_hot
+from scenemotion.anchors.cvae import PoseCVAE
+from scenemotion.anchors.sample import split_heading, with_heading
+from scenemotion.body.base import BodyModel
+from scenemotion.body.pose_code import rotmat_to_6d, sixd_to_rotmat
+from scenemotion.completion.context import SceneSurface, piece_center
+from scenemotion.completion.frames import LocalFrame, local_frame, points_to_local, points_to_world, yaw_to_local, \
+    yaw_to_world
+from scenemotion.completion.model import CompletionCondition, MotionCompletion
+from scenemotion.config import DEFAULT_COMPLETION, CompletionConfig
+from scenemotion.errors import ConfigError
+from scenemotion.geometry.preprocessed import PreprocessedScene
+from scenemotion.planning.plan import PlannedPath
+
+CompletionMethod = Literal["ours", "ours_star", "linear"]
+COMPLETION_METHODS: tuple[str, ...] = ("ours", "ours_star", "linear")
+
+
+@dataclass(frozen=True)
+class AnchorState:
+    """One body state the motion must pass through: an interaction anchor or an intermediate one."""
+
+    action: str
+    pose: np.ndarray  #: (D,) pose code
+    canonical: np.ndarray  #: (6,) heading-free root orientation (R = Rz(yaw) · R_canonical)
+    yaw: float  #: heading, radians (body front (sin yaw, −cos yaw))
+    transl: np.ndarray  #: (3,) pelvis position, world
+
+
+@dataclass(frozen=True)
+class CompletedMotion:
+    """A completed sequence in the world frame; all per-frame arrays share the first axis T."""
+
+    transl: np.ndarray  #: (T, 3) pelvis
+    global_orient: np.ndarray  #: (T, 6)
+    pose: np.ndarray  #: (T, D)
+    frame_actions: np.ndarray  #: (T,) str: the anchor's action while resting, the intermediate action while moving
+    anchor_frames: np.ndarray  #: (N,) frame at which each interaction anchor is reached
+    seam_frames: np.ndarray  #: (S,) frames where two completed pieces join
+    pieces: int
+    fps: float
+
+    @property
+    def n_frames(self) -> int:
+        return int(len(self.transl))
+
+
+def anchor_states(actions: Sequence[str], pose: np.ndarray, global_orient: np.ndarray,
+                  transl: np.ndarray) -> list[AnchorState]:
+    """AnchorStates from one sample of `Anchors` arrays: pose (N, D), global_orient (N, 6), transl (N, 3)."""
+    yaw, canonical = split_heading(torch.as_tensor(np.asarray(global_orient), dtype=torch.float32))
+    return [AnchorState(a, np.asarray(pose[i], np.float32), canonical[i].numpy(), float(yaw[i]),
+                        np.asarray(transl[i], np.float64)) for i, a in enumerate(actions)]
+
+
+# --- path pieces --------------------------------------------------------------------------------
+
+def arc_length(xy: np.ndarray) -> np.ndarray:
+    """Cumulative arc length (P,) of a polyline (P, 2)."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+
+
+def piece_count(length_m: float, piece_length_m: float) -> int:
+    """Pieces of about `piece_length_m` a path of `length_m` splits into (at least one)."""
+    return max(1, int(round(length_m / piece_length_m)))
+
+
+def sample_path(path: PlannedPath, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(xy (K, 2), floor z (K,), yaw (K,)) of `path` at arc lengths `s` (K,)."""
+    arc = arc_length(path.xy)
+    xy = np.stack([np.interp(s, arc, path.xy[:, k]) for k in range(2)], 1)
+    z = np.interp(s, arc, path.z)
+    yaw = np.interp(s, arc, np.unwrap(path.yaw))
+    return xy, z, yaw
+
+
+@dataclass(frozen=True)
+class Piece:
+    """One piece to complete: its end states and the planned path through it (M samples, world)."""
+
+    start: AnchorState
+    end: AnchorState
+    path_xy: np.ndarray  #: (M, 2)
+    path_yaw: np.ndarray  #: (M,)
+    floor_z: float  #: floor under the start
+
+
+def standing_height(body: BodyModel, pose: torch.Tensor, canonical: torch.Tensor, gap_m: float = 0.005) -> np.ndarray:
+    """Pelvis height above the floor (B,) that puts the soles of each pose (B, D) on the floor."""
+    soles = torch.as_tensor(body.parts[CONTACT_PART["walk"]])
+    with torch.no_grad():
+        v = body(pose, canonical, torch.zeros(len(pose), 3, dtype=pose.dtype)).vertices
+    return (gap_m - v[:, soles, 2].amin(1)).numpy().astype(np.float64)
+
+
+def intermediate_states(paths: Sequence[PlannedPath], config: CompletionConfig, pose_model: PoseCVAE,
+                        body: BodyModel, generator: torch.Generator) -> list[list[AnchorState]]:
+    """Intermediate anchors at the split points of every path: per path a list (pieces − 1 states)."""
+    splits = []
+    for p in paths:
+        n = piece_count(p.length_m, config.piece_length_m)
+        splits.append(np.linspace(0.0, p.length_m, n + 1)[1:-1])
+    total = int(sum(len(s) for s in splits))
+    if total == 0:
+        return [[] for _ in paths]
+    action = config.intermediate_action
+    x, _ = pose_model.sample([action] * total, generator=generator)
+    d = pose_model.pose_dim
+    pose, canonical = x[:, :d], rotmat_to_6d(sixd_to_rotmat(x[:, d:]))
+    height = standing_height(body, pose, canonical)
+    out, k = [], 0
+    for p, s in zip(paths, splits):
+        xy, z, yaw = sample_path(p, s)
+        states = []
+        for j in range(len(s)):
+            transl = np.array([xy[j, 0], xy[j, 1], z[j] + height[k]])
+            states.append(AnchorState(action, pose[k].numpy(), canonical[k].numpy(), float(yaw[j]), transl))
+            k += 1
+        out.append(states)
+    return out
+
+
+def make_pieces(anchors: Sequence[AnchorState], paths: Sequence[PlannedPath], inter: Sequence[Sequence[AnchorState]],
+                frames: int) -> list[list[Piece]]:
+    """Per path, its pieces between consecutive states (anchor, intermediates…, next anchor)."""
+    out = []
+    for i, (p, mids) in enumerate(zip(paths, inter)):
+        states = [anchors[i], *mids, anchors[i + 1]]
+        bounds = np.linspace(0.0, p.length_m, len(states))
+        pieces = []
+        for j in range(len(states) - 1):
+            s = np.linspace(bounds[j], bounds[j + 1], frames)
+            xy, z, yaw = sample_path(p, s)
+            pieces.append(Piece(states[j], states[j + 1], xy, yaw, float(z[0])))
+        out.append(pieces)
+    return out
+
+
+# --- conditions and completion -------------------------------------------------------------------
+
+def piece_frames(pieces: Sequence[Piece]) -> list[LocalFrame]:
+    return [local_frame(pc.start.transl, pc.end.transl, pc.start.yaw, pc.floor_z) for pc in pieces]
+
+
+def conditions(pieces: Sequence[Piece], frames: Sequence[LocalFrame], surface: SceneSurface, config: CompletionConfig,
+               generator: torch.Generator) -> CompletionCondition:
+    """The batched network condition of `pieces` (B), each in its own local frame."""
+    f32 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+    acts = list(ANCHOR_ACTIONS)
+
+    def states(which: str) -> tuple[torch.Tensor, ...]:
+        st = [getattr(pc, which) for pc in pieces]
+        local = [points_to_local(fr, s.transl[None])[0] for fr, s in zip(frames, st)]
+        return (f32(np.stack([s.pose for s in st])), f32(np.stack([s.canonical for s in st])), f32(np.stack(local)),
+                one_hot([s.action for s in st], acts).float())
+
+    planned = []
+    for pc, fr in zip(pieces, frames):
+        xy = points_to_local(fr, np.column_stack([pc.path_xy, np.full(len(pc.path_xy), fr.origin[2])]))[:, :2]
+        yaw = yaw_to_local(fr, pc.path_yaw)
+        planned.append(np.column_stack([xy, np.cos(yaw), np.sin(yaw)]))
+    # the context box is centred on the piece's midpoint, as in training
+    scene = np.stack([surface.points(fr, config.scene_points, config.context_half_m, generator,
+                                     center_xy=piece_center(points_to_local(fr, pc.end.transl[None])[0, :2]))
+                      for pc, fr in zip(pieces, frames)])
+    sp, so, st, sa = states("start")
+    ep, eo, et, ea = states("end")
+    return CompletionCondition(start_pose=sp, start_orient=so, start_transl=st, start_action=sa,
+                               end_pose=ep, end_orient=eo, end_transl=et, end_action=ea,
+                               planned=f32(np.stack(planned)), scene=f32(scene),
+                               start_yaw=f32([yaw_to_local(fr, pc.start.yaw) for pc, fr in zip(pieces, frames)]),
+                               end_yaw=f32([yaw_to_local(fr, pc.end.yaw) for pc, fr in zip(pieces, frames)]))
+
+
+@dataclass(frozen=True)
+class PieceMotion:
+    """Completed pieces in the world frame: (B, M, ...) arrays."""
+
+    transl: np.ndarray  #: (B, M, 3)
+    yaw: np.ndarray  #: (B, M) unwrapped
+    canonical: np.ndarray  #: (B, M, 6)
+    pose: np.ndarray  #: (B, M, D)
+
+
+def complete_pieces(pieces: Sequence[Piece], model: MotionCompletion | None, surface: SceneSurface | None,
+                    config: CompletionConfig, method: str, generator: torch.Generator) -> PieceMotion:
+    """Complete every piece (one batched network call) and bring it to the world frame."""
+    frames = piece_frames(pieces)
+    m = config.frames
+    if method == "linear":
+        s = np.linspace(0.0, 1.0, m)[None, :, None]
+        start = lambda name: np.stack([getattr(pc.start, name) for pc in pieces])[:, None]  # noqa: E731
+        end = lambda name: np.stack([getattr(pc.end, name) for pc in pieces])[:, None]  # noqa: E731
+        z = (1 - s[..., 0]) * start("transl")[..., 2] + s[..., 0] * end("transl")[..., 2]
+        transl = np.concatenate([np.stack([pc.path_xy for pc in pieces]), z[..., None]], -1)
+        yaw = np.stack([pc.path_yaw for pc in pieces])
+        canonical = (1 - s) * start("canonical") + s * end("canonical")
+        pose = (1 - s) * start("pose") + s * end("pose")
+    else:
+        if model is None or surface is None:
+            raise ConfigError(f"completion method {method!r} needs the trained completion model")
+        cond = conditions(pieces, frames, surface, config, generator)
+        with torch.no_grad():
+            out = model.sample(cond, generator, path_refiner=(method == "ours"))
+        t_local, y_local = out.transl.numpy().astype(np.float64), out.yaw.numpy().astype(np.float64)
+        transl = np.stack([points_to_world(fr, t_local[b]) for b, fr in enumerate(frames)])
+        yaw = np.stack([yaw_to_world(fr, y_local[b]) for b, fr in enumerate(frames)])
+        canonical = out.canonical_orient.numpy().astype(np.float64)
+        pose = out.pose.numpy().astype(np.float64)
+    return PieceMotion(transl, np.unwrap(yaw, axis=1), canonical, pose)
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+def pin_to_states(motion: PieceMotion, pieces: Sequence[Piece]) -> PieceMotion:
+    """Add to each piece the linear ramp of residuals that makes frame 0 its start state and frame M−1 its
+    end state exactly (the networks get close; the joins must be exact)."""
+    m = motion.transl.shape[1]
+    s = np.linspace(0.0, 1.0, m)[None, :, None]
+
+    def ramp(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return x + (1 - s) * (a[:, None] - x[:, :1]) + s * (b[:, None] - x[:, -1:])
+
+    get = lambda which, name: np.stack([np.asarray(getattr(getattr(pc, which), name), float) for pc in pieces])  # noqa: E731
+    transl = ramp(motion.transl, get("start", "transl"), get("end", "transl"))
+    y0 = motion.yaw[:, 0] + _wrap(get("start", "yaw") - motion.yaw[:, 0])
+    y1 = motion.yaw[:, -1] + _wrap(get("end", "yaw") - motion.yaw[:, -1])
+    yaw = ramp(motion.yaw[..., None], y0[:, None], y1[:, None])[..., 0]
+    canonical = ramp(motion.canonical, get("start", "canonical"), get("end", "canonical"))
+    pose = ramp(motion.pose, get("start", "pose"), get("end", "pose"))
+    return PieceMotion(transl, yaw, canonical, pose)
+
+
+def blend_seams(x: np.ndarray, seams: np.ndarray, half_width: int) -> np.ndarray:
+    """(T, F) with the frames within `half_width` of each seam pulled towards a Gaussian-smoothed copy,
+    weight 1 at the seam tapering to 0 (raised cosine): removes velocity kinks where two pieces meet."""
+    if half_width < 1 or not len(seams) or len(x) < 3:
+        return x
+    smooth = ndimage.gaussian_filter1d(x, sigma=half_width / 2.0, axis=0, mode="nearest")
+    t = np.arange(len(x))[:, None]
+    dist = np.abs(t - np.asarray(seams)[None, :]).min(1)
+    w = np.where(dist <= half_width, 0.5 * (1 + np.cos(np.pi * dist / (half_width + 1))), 0.0)[:, None]
+    return x + w * (smooth - x)
+
+
+def orthonormal_6d(x: np.ndarray) -> np.ndarray:
+    """Re-orthonormalise 6D rotations (..., 6); pose codes (..., 6k) per bone."""
+    shape = x.shape
+    t = torch.as_tensor(x.reshape(-1, 6), dtype=torch.float32)
+    return rotmat_to_6d(sixd_to_rotmat(t)).numpy().reshape(shape).astype(np.float64)
+
+
+def complete_sequence(scene: PreprocessedScene, anchors: Sequence[AnchorState], paths: Sequence[PlannedPath],
+                      model: MotionCompletion | None, pose_model: PoseCVAE, body: BodyModel,
+                      config: CompletionConfig = DEFAULT_COMPLETION, seed: int = 0, method: str = "ours",
+                      surface: SceneSurface | None = None) -> CompletedMotion:
+    """The motion through `anchors` (N) along `paths` (N − 1, path i from anchor i to anchor i + 1).
+
+    method: "ours" (Path Refiner + Motion Synthesizer), "ours_star" (no Path Refiner: the planned path is the
+    trajectory), "linear" (baseline). The same inputs and seed give the same motion.
+    """
+    if method not in COMPLETION_METHODS:
+        raise ConfigError(f"unknown completion method {method!r}; use one of: {', '.join(COMPLETION_METHODS)}")
+    if len(paths) != len(anchors) - 1 or not anchors:
+        raise ConfigError(f"complete_sequence: {len(anchors)} anchors need {max(len(anchors) - 1, 0)} paths, "
+                          f"got {len(paths)}")
+    gen = torch.Generator().manual_seed(int(seed))
+    h, m = config.hold_frames, config.frames
+    inter = intermediate_states(paths, config, pose_model, body, gen)
+    per_path = make_pieces(anchors, paths, inter, m)
+    flat = [pc for pieces in per_path for pc in pieces]
+    if flat:
+        if surface is None and method != "linear":
+            surface = SceneSurface(scene)
+        done = pin_to_states(complete_pieces(flat, model, surface, config, method, gen), flat)
+
+    def hold(a: AnchorState, n: int) -> list[np.ndarray]:
+        return [np.repeat(a.transl[None], n, 0), np.full(n, a.yaw), np.repeat(a.canonical[None].astype(float), n, 0),
+                np.repeat(a.pose[None].astype(float), n, 0)]
+
+    chunks: list[list[np.ndarray]] = [hold(anchors[0], h + 1)]
+    labels = [np.full(h + 1, anchors[0].action, dtype=object)]
+    anchor_frames, seams, interaction_seams = [0], [], []
+    t, b = h + 1, 0
+    for i, pieces in enumerate(per_path):
+        for j in range(len(pieces)):
+            sl = slice(1, None)  # frame 0 repeats the previous frame (the same state)
+            chunks.append([done.transl[b, sl], done.yaw[b, sl], done.canonical[b, sl], done.pose[b, sl]])
+            labels.append(np.full(m - 1, config.intermediate_action, dtype=object))
+            if j > 0:
+                seams.append(t - 1)
+            t += m - 1
+            b += 1
+        anchor_frames.append(t - 1)
+        chunks.append(hold(anchors[i + 1], h))
+        labels.append(np.full(h, anchors[i + 1].action, dtype=object))
+        interaction_seams.append(t - 1)
+        t += h
+    transl, yaw, canonical, pose = (np.concatenate([c[k] for c in chunks]) for k in range(4))
+    frame_actions = np.concatenate(labels).astype(str)
+    frame_actions[anchor_frames] = [a.action for a in anchors]  # the frame where an anchor is reached is that anchor
+    yaw = np.unwrap(yaw)
+    seams_a = np.asarray(seams, int)
+    w = config.seam_blend_frames
+    transl = blend_seams(transl, seams_a, w)
+    yaw = blend_seams(yaw[:, None], seams_a, w)[:, 0]
+    canonical = orthonormal_6d(blend_seams(canonical, seams_a, w))
+    pose = orthonormal_6d(blend_seams(pose, seams_a, w))
+    orient = with_heading(torch.as_tensor(canonical, dtype=torch.float32), torch.as_tensor(yaw, dtype=torch.float32))
+    return CompletedMotion(transl=transl.astype(np.float32), global_orient=orient.numpy(), pose=pose.astype(np.float32),
+                           frame_actions=frame_actions, anchor_frames=np.asarray(anchor_frames),
+                           seam_frames=seams_a, pieces=len(flat), fps=config.fps)

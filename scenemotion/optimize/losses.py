@@ -1,0 +1,225 @@
+"""Loss terms of the motion optimisation after completion (supplement "Optimization", after Wang et al. 2021).
+
+Pure functions of tensors, used by `scenemotion.optimize.motion`: feet on the ground and not sliding
+while in stance, scene penetration, smoothness, fidelity to the synthesized motion and to the anchors;
+plus the two lookups they read, the ground height under a point and a fast differentiable SDF.
+Every term returns one unweighted value per sequence, `(B,)`, for inputs batched as `(B, T, ...)`;
+a term with nothing to measure (no stance foot, fewer than 3 frames, no anchor) is 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from scenemotion.geometry.floor import FloorMaps
+from scenemotion.geometry.sdf_torch import TorchSDF
+
+
+@dataclass(frozen=True)
+class GroundHeight:
+    """Ground height under world points: the floor maps' `ground_z (nx, ny)`, `default_z` where it has none.
+
+    Nearest cell of the map (the same cells as `FloorMaps.cell_of`); points off the map or over a NaN
+    cell get `default_z` (the room's floor level). The height is a constant of the optimisation: no
+    gradient flows to the query points.
+    """
+
+    heights: Tensor  #: (nx, ny) metres, NaN already replaced by default_z
+    origin_xy: Tensor  #: (2,) world x, y of cell (0, 0)
+    cell_m: float
+    default_z: float
+
+    @classmethod
+    def from_floor(cls, floor: FloorMaps, dtype: torch.dtype = torch.float32) -> "GroundHeight":
+        """From a scene's `FloorMaps` (`PreprocessedScene.floor`): `ground_z`, NaN -> `floor_z`."""
+        z = np.asarray(floor.ground_z, dtype=np.float64)
+        z = np.where(np.isfinite(z), z, float(floor.floor_z))
+        return cls(torch.as_tensor(z, dtype=dtype), torch.as_tensor(np.asarray(floor.origin_xy), dtype=dtype),
+                   float(floor.cell_m), float(floor.floor_z))
+
+    @classmethod
+    def flat(cls, z: float, dtype: torch.dtype = torch.float32) -> "GroundHeight":
+        """A flat floor at height `z` everywhere."""
+        return cls(torch.full((1, 1), float(z), dtype=dtype), torch.zeros(2, dtype=dtype), 1.0, float(z))
+
+    def __call__(self, xy: Tensor) -> Tensor:
+        """Ground height `(...)` under world points `xy (..., 2)`."""
+        xy = xy.detach().to(self.heights.dtype)
+        ij = torch.round((xy - self.origin_xy) / self.cell_m).long()
+        nx, ny = self.heights.shape
+        inside = (ij[..., 0] >= 0) & (ij[..., 0] < nx) & (ij[..., 1] >= 0) & (ij[..., 1] < ny)
+        i = ij[..., 0].clamp(0, nx - 1)
+        j = ij[..., 1].clamp(0, ny - 1)
+        return torch.where(inside, self.heights[i, j], torch.full_like(xy[..., 0], self.default_z))
+
+
+def as_ground(ground: "GroundHeight | FloorMaps | float") -> GroundHeight:
+    """A `GroundHeight` from a `FloorMaps`, a flat floor height (float) or a `GroundHeight` (returned as is)."""
+    if isinstance(ground, GroundHeight):
+        return ground
+    if isinstance(ground, FloorMaps):
+        return GroundHeight.from_floor(ground)
+    return GroundHeight.flat(float(ground))
+
+
+class GridSampleSDF:
+    """A `TorchSDF`'s lookup through one `grid_sample` call: the same values and gradients (trilinear
+    inside the grid, clamped value plus distance to the grid box outside), several times faster forward
+    and backward on CPU than TorchSDF's eight gathers; call it on points `(..., 3)` for SDF values `(...)`."""
+
+    def __init__(self, sdf: TorchSDF) -> None:
+        # grid_sample indexes (x, y, z) = (W, H, D): store the volume as (1, 1, nz, ny, nx)
+        self.volume = sdf.values.permute(2, 1, 0).contiguous()[None, None]
+        hi = (sdf.shape - 1).to(sdf.values.dtype)
+        self.half_extent = hi * sdf.voxel_m / 2  # (3,) metres from the grid centre to its faces
+        self.inv_half_extent = 1.0 / self.half_extent
+        self.centre = sdf.origin + self.half_extent
+
+    def __call__(self, points: Tensor) -> Tensor:
+        flat = points.reshape(-1, 3).to(self.volume.dtype)
+        g = (flat - self.centre) * self.inv_half_extent  # [-1, 1] inside the grid
+        g_inside = g.clamp(-1.0, 1.0)
+        value = F.grid_sample(self.volume, g_inside.reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="border",
+                              align_corners=True).reshape(-1)
+        if bool((g_inside != g).any()):  # some point off the grid: add its distance to the grid box
+            outside_sq = ((g - g_inside) * self.half_extent).square().sum(-1)
+            # sqrt has an infinite derivative at 0: only where the point is outside
+            value = value + torch.where(outside_sq > 0, torch.sqrt(outside_sq.clamp(min=1e-20)),
+                                        torch.zeros_like(value))
+        return value.reshape(points.shape[:-1])
+
+
+# ---- feet -------------------------------------------------------------------------------------
+
+def foot_points(vertices: Tensor, left: Tensor, right: Tensor) -> tuple[Tensor, Tensor]:
+    """Per foot, the sole centroid and the lowest sole height, from posed vertices `(..., K, 3)`.
+
+    `left`, `right`: indices into the K vertices of each foot's sole vertices. Returns
+    `centroid (..., 2, 3)` (x, y, z means) and `lowest_z (..., 2)`, feet in the order left, right.
+    The centroid moves with the foot as a whole; the lowest z is what rests on the ground.
+    """
+    feet = [vertices[..., left, :], vertices[..., right, :]]
+    centroid = torch.stack([f.mean(-2) for f in feet], -2)
+    lowest = torch.stack([f[..., 2].amin(-1) for f in feet], -1)
+    return centroid, lowest
+
+
+def detect_stance(centroid: Tensor, lowest_z: Tensor, ground_z: Tensor, fps: float, speed_mps: float,
+                  height_m: float) -> Tensor:
+    """`(B, T, 2)` bool: a foot is in stance where it moves slower than `speed_mps` and its lowest
+    sole point is at most `height_m` above the ground (below it counts as on it).
+
+    `centroid (B, T, 2, 3)`, `lowest_z (B, T, 2)`, `ground_z (B, T, 2)`. Speed of the sole centroid
+    (3-D) by central differences (one-sided at the ends); a single frame is in stance by height alone.
+    """
+    c = centroid.detach()
+    if c.shape[1] >= 2:
+        vel = torch.empty_like(c)
+        vel[:, 1:-1] = 0.5 * (c[:, 2:] - c[:, :-2])
+        vel[:, 0] = c[:, 1] - c[:, 0]
+        vel[:, -1] = c[:, -1] - c[:, -2]
+        slow = vel.norm(dim=-1) * fps < speed_mps
+    else:
+        slow = torch.ones(c.shape[:-1], dtype=torch.bool, device=c.device)
+    low = (lowest_z.detach() - ground_z) <= height_m
+    return slow & low
+
+
+def _masked_mean(x: Tensor, mask: Tensor) -> Tensor:
+    """`(B,)` mean of `x (B, ...)` over the True entries of `mask` (same shape), 0 where none."""
+    m = mask.to(x.dtype)
+    dims = tuple(range(1, x.dim()))
+    return (x * m).sum(dims) / m.sum(dims).clamp_min(1.0)
+
+
+def foot_contact_loss(lowest_z: Tensor, ground_z: Tensor, stance: Tensor) -> Tensor:
+    """`(B,)` mean squared gap (m²) between a stance foot's lowest sole point and the ground under it.
+
+    `lowest_z`, `ground_z`, `stance`: `(B, T, 2)`. Pulls sunk feet up and hovering feet down.
+    """
+    return _masked_mean((lowest_z - ground_z) ** 2, stance)
+
+
+def foot_skate_loss(centroid: Tensor, stance: Tensor, fps: float) -> Tensor:
+    """`(B,)` mean squared horizontal speed ((m/s)²) of feet in stance at both ends of a step t -> t+1.
+
+    `centroid (B, T, 2, 3)`, `stance (B, T, 2)`.
+    """
+    if centroid.shape[1] < 2:
+        return centroid.new_zeros(centroid.shape[0])
+    speed2 = ((centroid[:, 1:, :, :2] - centroid[:, :-1, :, :2]) * fps).square().sum(-1)  # (B, T-1, 2)
+    return _masked_mean(speed2, stance[:, 1:] & stance[:, :-1])
+
+
+# ---- scene ------------------------------------------------------------------------------------
+
+def penetration_depth(sdf: Tensor, height_m: Tensor, tolerance_m: Tensor | float = 0.0) -> Tensor:
+    """Per-vertex penetration depth (m, >= 0) into the scene, `(..., K)`.
+
+    `sdf (..., K)`: scene SDF at K body vertices (negative inside); `height_m (..., K)`: each vertex's
+    height above the ground under it. Below the ground the depth is the height below it: the floor
+    acts as a half-space, since the SDF of a floor slab turns back towards positive past half the
+    slab's thickness (5 cm for a 10 cm slab) and would push a deeper vertex out through the bottom.
+    Above the ground it is the SDF depth past `tolerance_m` (scalar or `(K,)`), which the optimiser
+    gives the seat and back parts (`motion.penetration_tolerances`) so that a body resting on a
+    cushion or a mattress is not pushed off it.
+    """
+    below = torch.relu(-height_m)
+    scene = torch.where(height_m >= 0, torch.relu(-sdf - tolerance_m), torch.zeros_like(sdf))
+    return below + scene
+
+
+def penetration_loss(sdf: Tensor, height_m: Tensor, tolerance_m: Tensor | float = 0.0) -> Tensor:
+    """`(B,)` per-frame sum over vertices of squared `penetration_depth` (m²), averaged over frames.
+
+    `sdf`, `height_m`: `(B, T, K)`. A sum over vertices, not a mean: a few vertices deep in a table are
+    not diluted by the hundreds that touch nothing.
+    """
+    return penetration_depth(sdf, height_m, tolerance_m).square().sum(-1).mean(-1)
+
+
+# ---- motion -----------------------------------------------------------------------------------
+
+def _second_difference(x: Tensor) -> Tensor:
+    """`x[t+1] - 2 x[t] + x[t-1]` along dim 1 of `x (B, T, ...)`: `(B, T-2, ...)`."""
+    return x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]
+
+
+def smoothness_loss(joints: Tensor, transl: Tensor, pose: Tensor) -> Tensor:
+    """`(B,)` mean squared second differences (per frame², not per second²) of joints, pelvis and pose code.
+
+    `joints (B, T, J, 3)` and `transl (B, T, 3)` in metres (squared norm per joint, mean over joints and
+    frames), `pose (B, T, D)` the 6D pose code (mean over entries and frames). 0 for fewer than 3 frames.
+    """
+    if joints.shape[1] < 3:
+        return joints.new_zeros(joints.shape[0])
+    return (_second_difference(joints).square().sum(-1).mean((1, 2))
+            + _second_difference(transl).square().sum(-1).mean(1)
+            + _second_difference(pose).square().mean((1, 2)))
+
+
+def trajectory_fidelity_loss(transl: Tensor, transl0: Tensor, global_orient: Tensor, global_orient0: Tensor) -> Tensor:
+    """`(B,)` mean over frames of the squared pelvis offset (m²) plus the squared 6D root orientation change."""
+    return (transl - transl0).square().sum(-1).mean(1) + (global_orient - global_orient0).square().sum(-1).mean(1)
+
+
+def pose_fidelity_loss(pose: Tensor, pose0: Tensor) -> Tensor:
+    """`(B,)` mean squared change of the 6D pose code `(B, T, D)` from the synthesized motion."""
+    return (pose - pose0).square().mean((1, 2))
+
+
+def anchor_loss(pose: Tensor, global_orient: Tensor, transl: Tensor, anchor_pose: Tensor, anchor_orient: Tensor,
+                anchor_transl: Tensor, anchor_mask: Tensor) -> Tensor:
+    """`(B,)` mean over anchor frames of the squared distance to the anchor: pelvis (m²), 6D root
+    orientation and pose code (sums of squares over their entries).
+
+    All `(B, T, ...)` with anchor values given per frame; `anchor_mask (B, T)` bool marks the anchor frames.
+    """
+    d = ((transl - anchor_transl).square().sum(-1) + (global_orient - anchor_orient).square().sum(-1)
+         + (pose - anchor_pose).square().sum(-1))
+    return _masked_mean(d, anchor_mask)

@@ -1,0 +1,367 @@
+"""Motion optimisation after completion (supplement "Optimization"; objectives of Wang et al. 2021):
+Adam on per-frame residuals of pose code, 6D root orientation and pelvis position of the whole sequence.
+
+Last stage before export. Terms (`scenemotion.optimize.losses`): stance feet on the ground and not
+sliding, scene penetration (TorchSDF) of a vertex subset, smoothness, fidelity to the synthesized
+trajectory and pose, and the interaction anchors kept at their frames. Also the metrics the tests
+and the populate report use (`foot_skate_m`, `penetration_stats`), computed without gradients.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from scenemotion.body import pose_code
+from scenemotion.body.base import BodyModel
+from scenemotion.config import DEFAULT_MOTION_OPTIM, MotionOptimConfig
+from scenemotion.errors import BodyInputError, ConfigError
+from scenemotion.geometry.floor import FloorMaps
+from scenemotion.geometry.sdf_torch import TorchSDF
+from scenemotion.optimize import losses
+from scenemotion.optimize.losses import GridSampleSDF, GroundHeight, as_ground
+
+#: the loss terms, in the order of `MotionOptimResult.losses_before` (plus "total", the weighted sum)
+TERMS: tuple[str, ...] = ("foot_contact", "foot_skate", "penetration", "smooth", "fidelity", "pose_fidelity",
+                          "anchor")
+#: the body parts that rest on seats, beds and backrests, penetrated up to the config's tolerance
+RESTING_PARTS: tuple[str, ...] = ("buttocks", "back")
+
+Ground = GroundHeight | FloorMaps | float
+
+
+@dataclass(frozen=True)
+class MotionOptimResult:
+    """The optimised motion as float32 CPU tensors, shaped as the input: `(T, ...)` or `(B, T, ...)`.
+
+    `pose (…, T, D)` and `global_orient (…, T, 6)` are re-orthonormalised 6D codes, `transl (…, T, 3)`
+    the pelvis in metres; `stance (…, T, 2)` the stance feet (left, right) detected before optimising.
+    Losses are unweighted per term plus "total" (the weighted sum), each averaged over the B sequences.
+    """
+
+    pose: Tensor
+    global_orient: Tensor
+    transl: Tensor
+    stance: Tensor
+    losses_before: dict[str, float]
+    losses_after: dict[str, float]
+    seconds: float
+    iterations: int
+
+
+# ---- inputs -----------------------------------------------------------------------------------
+
+def _batched(x: Any, name: str, width: int, dtype: torch.dtype) -> Tensor:
+    t = torch.as_tensor(np.asarray(x) if not isinstance(x, Tensor) else x.detach()).to("cpu", dtype)
+    if t.dim() not in (2, 3) or t.shape[-1] != width:
+        raise BodyInputError(f"{name} must be (T, {width}) or (B, T, {width}), got {tuple(t.shape)}")
+    if not torch.isfinite(t).all():
+        raise BodyInputError(f"{name} holds NaN or infinite values; fix the motion before optimising it")
+    return t if t.dim() == 3 else t[None]
+
+
+def _inputs(body: BodyModel, pose: Any, global_orient: Any, transl: Any) -> tuple[Tensor, Tensor, Tensor, bool]:
+    """`(B, T, ...)` float tensors and whether the input had no batch axis."""
+    single = np.ndim(pose) == 2
+    p = _batched(pose, "pose", body.pose_dim, body.dtype)
+    o = _batched(global_orient, "global_orient", 6, body.dtype)
+    t = _batched(transl, "transl", 3, body.dtype)
+    if not (p.shape[:2] == o.shape[:2] == t.shape[:2]) or p.shape[1] == 0:
+        raise BodyInputError(f"pose {tuple(p.shape)}, global_orient {tuple(o.shape)} and transl {tuple(t.shape)} "
+                             "must share (B, T) with T >= 1")
+    return p, o, t, single
+
+
+def anchor_mask(anchor_frames: Any, batch: int, n_frames: int) -> Tensor:
+    """`(B, T)` bool of the anchor frames: `anchor_frames` is `(N,)` (every sequence), `(B, N)`, or one
+    sequence of frame indices per sequence (ragged lists allowed); empty means no anchor."""
+    mask = torch.zeros(batch, n_frames, dtype=torch.bool)
+    if anchor_frames is None:
+        return mask
+    rows: Sequence[Any]
+    arr = np.asarray(anchor_frames, dtype=object)
+    if arr.ndim <= 1 and all(np.ndim(a) == 0 for a in arr.reshape(-1)):
+        rows = [np.asarray(anchor_frames, dtype=np.int64).reshape(-1)] * batch
+    else:
+        rows = [np.asarray(a, dtype=np.int64).reshape(-1) for a in anchor_frames]
+        if len(rows) != batch:
+            raise BodyInputError(f"anchor_frames has {len(rows)} rows for {batch} sequences; give (N,) or (B, N)")
+    for b, frames in enumerate(rows):
+        if len(frames) and (frames.min() < 0 or frames.max() >= n_frames):
+            raise BodyInputError(f"anchor_frames must lie in [0, {n_frames}), got {frames.tolist()}")
+        mask[b, torch.as_tensor(frames)] = True
+    return mask
+
+
+def optimization_vertex_ids(body: BodyModel, stride: int) -> Tensor:
+    """`(K,)` sorted vertex ids the optimiser skins: every `stride`-th vertex plus all sole vertices."""
+    if stride < 1:
+        raise ConfigError(f"penetration_vertex_stride must be >= 1, got {stride}")
+    every = torch.arange(0, body.num_vertices, stride, device=body.device)
+    return torch.unique(torch.cat([every, body.parts["soles"]]))
+
+
+def penetration_tolerances(body: BodyModel, vertex_ids: Tensor, tolerance_m: float) -> Tensor:
+    """`(K,)` penetration allowed per vertex of `vertex_ids`: `tolerance_m` on `RESTING_PARTS`, 0 elsewhere."""
+    resting = torch.cat([body.parts[name] for name in RESTING_PARTS])
+    return torch.isin(vertex_ids, resting).to(body.dtype) * float(tolerance_m)
+
+
+def _positions_in(subset: Tensor, ids: Tensor) -> Tensor:
+    """Positions within the sorted `subset` of the vertex ids `ids` (all of which it holds)."""
+    return torch.searchsorted(subset, ids)
+
+
+# ---- objective --------------------------------------------------------------------------------
+
+class MotionObjective:
+    """Every term of the objective for one batch of motions `(B, T, ...)`, with what is fixed precomputed:
+    the vertex subset, the stance feet and ground heights of the initial motion, the anchor mask."""
+
+    def __init__(self, body: BodyModel, sdf: TorchSDF, ground: Ground, pose0: Tensor, orient0: Tensor,
+                 transl0: Tensor, anchors: Tensor, config: MotionOptimConfig, fps: float) -> None:
+        if not fps > 0:
+            raise ConfigError(f"fps must be > 0, got {fps!r}")
+        self.body, self.ground, self.config, self.fps = body, as_ground(ground), config, float(fps)
+        self.sdf = losses.GridSampleSDF(sdf) if isinstance(sdf, TorchSDF) else sdf
+        self.pose0, self.orient0, self.transl0, self.anchors = pose0, orient0, transl0, anchors
+        self.vertex_ids = optimization_vertex_ids(body, config.penetration_vertex_stride)
+        self.left = _positions_in(self.vertex_ids, body.parts["left_foot"])
+        self.right = _positions_in(self.vertex_ids, body.parts["right_foot"])
+        self.tolerance = penetration_tolerances(body, self.vertex_ids, config.penetration_contact_tolerance_m)
+        with torch.no_grad():
+            centroid, lowest, _, _ = self._pose(pose0, orient0, transl0)
+            self.stance = losses.detect_stance(centroid, lowest, self.ground(centroid[..., :2]), self.fps,
+                                               config.stance_speed_mps, config.stance_height_m)
+
+    def _pose(self, pose: Tensor, orient: Tensor, transl: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Foot centroids `(B, T, 2, 3)`, lowest sole heights `(B, T, 2)`, subset vertices `(B, T, K, 3)`, joints."""
+        b, t = pose.shape[:2]
+        out = self.body(pose.reshape(b * t, -1), orient.reshape(b * t, 6), transl.reshape(b * t, 3),
+                        vertex_ids=self.vertex_ids)
+        verts = out.vertices.reshape(b, t, -1, 3)
+        centroid, lowest = losses.foot_points(verts, self.left, self.right)
+        return centroid, lowest, verts, out.joints.reshape(b, t, -1, 3)
+
+    def terms(self, pose: Tensor, orient: Tensor, transl: Tensor) -> dict[str, Tensor]:
+        """Each unweighted term of `TERMS`, `(B,)`."""
+        centroid, lowest, verts, joints = self._pose(pose, orient, transl)
+        ground_z = self.ground(centroid[..., :2])
+        return {
+            "foot_contact": losses.foot_contact_loss(lowest, ground_z, self.stance),
+            "foot_skate": losses.foot_skate_loss(centroid, self.stance, self.fps),
+            "penetration": losses.penetration_loss(self.sdf(verts), verts[..., 2] - self.ground(verts[..., :2]),
+                                                   self.tolerance),
+            "smooth": losses.smoothness_loss(joints, transl, pose),
+            "fidelity": losses.trajectory_fidelity_loss(transl, self.transl0, orient, self.orient0),
+            "pose_fidelity": losses.pose_fidelity_loss(pose, self.pose0),
+            "anchor": losses.anchor_loss(pose, orient, transl, self.pose0, self.orient0, self.transl0, self.anchors),
+        }
+
+    def total(self, terms: dict[str, Tensor]) -> Tensor:
+        """`(B,)` weighted sum of the terms per sequence (summed over sequences, each is optimised as if alone)."""
+        c = self.config
+        weights = {"foot_contact": c.w_foot_contact, "foot_skate": c.w_foot_skate, "penetration": c.w_penetration,
+                   "smooth": c.w_smooth, "fidelity": c.w_fidelity, "pose_fidelity": c.w_pose_fidelity,
+                   "anchor": c.w_anchor}
+        return sum(weights[k] * terms[k] for k in TERMS)
+
+    def summary(self, terms: dict[str, Tensor]) -> dict[str, float]:
+        """Each term and the weighted total, averaged over sequences, as floats."""
+        out = {k: float(terms[k].detach().mean()) for k in TERMS}
+        out["total"] = float(self.total(terms).detach().mean())
+        return out
+
+
+def orthonormal_6d(x: Tensor) -> Tensor:
+    """6D codes `(..., 6 n)` re-orthonormalised (the same rotations, codes of exact rotation matrices)."""
+    shape = x.shape
+    return pose_code.rotmat_to_6d(pose_code.sixd_to_rotmat(x.reshape(*shape[:-1], -1, 6))).reshape(shape)
+
+
+def temporal_kernel(sigma_frames: float, dtype: torch.dtype = torch.float32) -> Tensor | None:
+    """Normalised Gaussian taps `(2 r + 1,)`, r = ceil(2 sigma), for smoothing residuals; None for sigma <= 0."""
+    if sigma_frames <= 0:
+        return None
+    r = int(np.ceil(2 * sigma_frames))
+    taps = torch.exp(-0.5 * (torch.arange(-r, r + 1, dtype=torch.float64) / sigma_frames) ** 2)
+    return (taps / taps.sum()).to(dtype)
+
+
+def smooth_in_time(x: Tensor, kernel: Tensor | None) -> Tensor:
+    """`x (B, T, C)` filtered along T with `kernel` (edges replicated); `x` itself for no kernel.
+
+    A sum of shifted copies: cheaper forward and backward than `conv1d` over B·C one-channel signals.
+    """
+    if kernel is None:
+        return x
+    r = len(kernel) // 2
+    t = x.shape[1]
+    padded = torch.cat([x[:, :1].expand(-1, r, -1), x, x[:, -1:].expand(-1, r, -1)], 1)
+    out = padded[:, 0:t] * kernel[0]
+    for k in range(1, len(kernel)):
+        out = out + padded[:, k:k + t] * kernel[k]
+    return out
+
+
+class ResidualMotion:
+    """The optimised motion as the input plus residuals: per-frame parameters `(B, T, C)` smoothed in time
+    (`residual_sigma_frames`), times 0 at pinned anchor frames (`pin_anchors`), so Adam's per-step noise
+    cannot become jitter or move an anchor."""
+
+    def __init__(self, pose0: Tensor, orient0: Tensor, transl0: Tensor, anchors: Tensor,
+                 config: MotionOptimConfig) -> None:
+        self.initial = (pose0, orient0, transl0)
+        self.params = [torch.zeros_like(x, requires_grad=True) for x in self.initial]
+        self.kernel = temporal_kernel(config.residual_sigma_frames, pose0.dtype)
+        self.free = (~anchors if config.pin_anchors else torch.ones_like(anchors)).to(pose0.dtype)[..., None]
+
+    def motion(self, params: Sequence[Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """`(pose, global_orient, transl)`, each `(B, T, ·)`, for `params` (default: the live parameters)."""
+        params = self.params if params is None else params
+        return tuple(x0 + smooth_in_time(r, self.kernel) * self.free  # type: ignore[return-value]
+                     for x0, r in zip(self.initial, params))
+
+
+def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, global_orient: Any, transl: Any,
+                    anchor_frames: Any = (), config: MotionOptimConfig = DEFAULT_MOTION_OPTIM,
+                    fps: float = 30.0) -> MotionOptimResult:
+    """Optimise a synthesized motion (or B of them at once) against the scene.
+
+    `pose (T, D)`, `global_orient (T, 6)`, `transl (T, 3)` (or `(B, T, ...)`), numpy or torch;
+    `ground`: the scene's `FloorMaps`, a `GroundHeight` or a flat floor height; `anchor_frames`: the
+    frames `(N,)` (or `(B, N)`) of the interaction anchors, kept exactly (`pin_anchors`) or by the
+    anchor term. Adam (`config.lr`) for `config.iterations` steps on smoothed residuals added to the
+    input; the iterate with the lowest objective is returned (never worse than the input). No
+    randomness: the same input gives the same output. CPU, in the body's dtype.
+    """
+    t0 = time.perf_counter()
+    pose0, orient0, transl0, single = _inputs(body, pose, global_orient, transl)
+    mask = anchor_mask(anchor_frames, pose0.shape[0], pose0.shape[1])
+    objective = MotionObjective(body, sdf, ground, pose0, orient0, transl0, mask, config, fps)
+    residual = ResidualMotion(pose0, orient0, transl0, mask, config)
+    optimiser = torch.optim.Adam(residual.params, lr=config.lr)
+    before: dict[str, float] = {}
+    best = torch.full((len(pose0),), float("inf"), dtype=pose0.dtype)
+    best_params = [x.detach().clone() for x in residual.params]
+    for step in range(config.iterations + 1):  # the last pass only scores the last step
+        optimiser.zero_grad(set_to_none=True)
+        with torch.set_grad_enabled(step < config.iterations):
+            terms = objective.terms(*residual.motion())
+            total = objective.total(terms)  # (B,)
+        if step == 0:
+            before = objective.summary(terms)
+        better = total.detach() < best  # per sequence: keep the parameters that gave its lowest loss so far
+        if bool(better.any()):
+            best = torch.where(better, total.detach(), best)
+            best_params = [torch.where(better[:, None, None], x.detach(), b)
+                           for x, b in zip(residual.params, best_params)]
+        if step < config.iterations:
+            total.sum().backward()
+            optimiser.step()
+    with torch.no_grad():
+        p, o, t = residual.motion(best_params)
+        p, o = orthonormal_6d(p), orthonormal_6d(o)
+        after = objective.summary(objective.terms(p, o, t))
+    squeeze = (lambda x: x[0]) if single else (lambda x: x)  # noqa: E731
+    return MotionOptimResult(pose=squeeze(p), global_orient=squeeze(o), transl=squeeze(t),
+                             stance=squeeze(objective.stance), losses_before=before, losses_after=after,
+                             seconds=time.perf_counter() - t0, iterations=config.iterations)
+
+
+# ---- metrics ----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PenetrationStats:
+    """Scene penetration of posed bodies: depths in metres (>= 0), over all vertices of every frame."""
+
+    mean_m: float  #: mean over frames of the deepest vertex's depth (0 for a frame that touches nothing)
+    max_m: float  #: deepest vertex over all frames
+    non_collision: float  #: fraction of vertices with SDF >= 0 (DESIGN "Metrics")
+
+
+@torch.no_grad()
+def _posed(body: BodyModel, pose: Any, global_orient: Any, transl: Any, vertex_ids: Tensor | None,
+           chunk: int) -> tuple[Tensor, int]:
+    """Vertices `(B·T, K, 3)` of every frame (in chunks of `chunk` frames) and the batch size B."""
+    p, o, t, _ = _inputs(body, pose, global_orient, transl)
+    b = p.shape[0]
+    p, o, t = p.reshape(-1, p.shape[-1]), o.reshape(-1, 6), t.reshape(-1, 3)
+    out = [body(p[s:s + chunk], o[s:s + chunk], t[s:s + chunk], vertex_ids=vertex_ids).vertices
+           for s in range(0, len(p), chunk)]
+    return torch.cat(out), b
+
+
+@torch.no_grad()
+def penetration_stats(body: BodyModel, sdf: TorchSDF, pose: Any, global_orient: Any, transl: Any,
+                      ground: Ground | None = None, vertex_ids: Tensor | None = None,
+                      chunk: int = 256) -> PenetrationStats:
+    """Penetration of a motion `(T, ...)` or `(B, T, ...)` into the scene, over all body vertices
+    (or `vertex_ids`), no tolerance for any part: the SDF depth, or with `ground` the optimiser's
+    `losses.penetration_depth` (depth below the ground counts in full: a thin floor slab's SDF
+    underestimates a foot sunk deeper than half its thickness). `non_collision` is SDF-only."""
+    verts, _ = _posed(body, pose, global_orient, transl, vertex_ids, chunk)
+    lookup = GridSampleSDF(sdf) if isinstance(sdf, TorchSDF) else sdf
+    d = torch.cat([lookup(verts[s:s + chunk]) for s in range(0, len(verts), chunk)])  # (B·T, K)
+    if ground is None:
+        depth = torch.relu(-d)
+    else:
+        depth = losses.penetration_depth(d, verts[..., 2] - as_ground(ground)(verts[..., :2]))
+    per_frame = depth.amax(1)
+    return PenetrationStats(mean_m=float(per_frame.mean()), max_m=float(per_frame.max()),
+                            non_collision=float((d >= 0).to(torch.float64).mean()))
+
+
+@torch.no_grad()
+def foot_points_of(body: BodyModel, pose: Any, global_orient: Any, transl: Any) -> tuple[Tensor, Tensor]:
+    """Sole centroids `(B, T, 2, 3)` and lowest sole heights `(B, T, 2)` (left, right) of a motion."""
+    parts = body.parts
+    ids = torch.unique(torch.cat([parts["left_foot"], parts["right_foot"]]))
+    verts, b = _posed(body, pose, global_orient, transl, ids, 512)
+    return losses.foot_points(verts.reshape(b, -1, len(ids), 3), _positions_in(ids, parts["left_foot"]),
+                              _positions_in(ids, parts["right_foot"]))
+
+
+@torch.no_grad()
+def detect_stance(body: BodyModel, ground: Ground, pose: Any, global_orient: Any, transl: Any, fps: float,
+                  config: MotionOptimConfig = DEFAULT_MOTION_OPTIM) -> Tensor:
+    """`(…, T, 2)` bool stance feet (left, right) of a motion, by the optimiser's rule
+    (`losses.detect_stance` with `config.stance_speed_mps` and `config.stance_height_m`)."""
+    if not fps > 0:
+        raise ConfigError(f"fps must be > 0, got {fps!r}")
+    centroid, lowest = foot_points_of(body, pose, global_orient, transl)
+    stance = losses.detect_stance(centroid, lowest, as_ground(ground)(centroid[..., :2]), float(fps),
+                                  config.stance_speed_mps, config.stance_height_m)
+    return stance[0] if np.ndim(pose) == 2 else stance
+
+
+@torch.no_grad()
+def foot_skate_m(body: BodyModel, ground: Ground, pose: Any, global_orient: Any, transl: Any, fps: float,
+                 stance: Any | None = None, config: MotionOptimConfig = DEFAULT_MOTION_OPTIM) -> float:
+    """Mean horizontal speed (m/s) of stance feet: over the steps t -> t+1 where a foot is in stance at
+    both frames, |Δxy| · fps of its sole centroid; 0.0 when no foot is ever in stance.
+
+    Stance by default is `detect_stance` of this motion (slower than `config.stance_speed_mps`, at most
+    `config.stance_height_m` above the ground), so the value is at most that speed: it measures how
+    much planted feet slide, not how fast feet swing. Pass `stance (…, T, 2)` bool (e.g.
+    `MotionOptimResult.stance`) to measure the same feet before and after optimisation.
+    (`metrics.motion.foot_skating` is the height-only variant, which counts low swinging feet too.)
+    """
+    if not fps > 0:
+        raise ConfigError(f"fps must be > 0, got {fps!r}")
+    centroid, lowest = foot_points_of(body, pose, global_orient, transl)
+    if stance is None:
+        contact = losses.detect_stance(centroid, lowest, as_ground(ground)(centroid[..., :2]), float(fps),
+                                       config.stance_speed_mps, config.stance_height_m)
+    else:
+        contact = torch.as_tensor(np.asarray(stance), dtype=torch.bool).reshape(lowest.shape)
+    both = contact[:, 1:] & contact[:, :-1]
+    if not bool(both.any()):
+        return 0.0
+    speed = (centroid[:, 1:, :, :2] - centroid[:, :-1, :, :2]).norm(dim=-1) * float(fps)
+    return float(speed[both].to(torch.float64).mean())

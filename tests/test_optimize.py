@@ -1,0 +1,288 @@
+"""Motion optimisation: a spoiled walk (sunk, sliding, pushed into a table) comes out on the floor, planted
+and out of the table, near its input, anchors kept, deterministically; the vertex-subset body forward."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import box, shell, write
+from scenemotion.body import load_body, pose_code
+from scenemotion.config import MotionOptimConfig
+from scenemotion.datasets.corpus.gait import GaitStyle, RigGeometry, walk
+from scenemotion.errors import BodyInputError, ConfigError
+from scenemotion.geometry.preprocess import preprocess_scene
+from scenemotion.geometry.sdf_torch import TorchSDF
+from scenemotion.optimize import (GridSampleSDF, GroundHeight, detect_stance, foot_skate_m, optimization_vertex_ids,
+                                  optimize_motion, penetration_stats)
+from scenemotion.optimize.losses import penetration_depth
+from scenemotion.optimize.motion import penetration_tolerances
+
+FPS = 30.0
+SINK_M = 0.05
+TABLE = dict(size=[1.2, 0.8, 0.75], center=[2.0, 1.5, 0.375])  # a solid desk: x 1.4..2.6, y 1.1..1.9
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """One torch thread: the optimiser's many small ops stall when two threads share busy cores."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def body():
+    return load_body("anny", "lowres")
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """A 4 x 3 m box room with a desk (a solid box: a 4 cm table top is thinner than a 5 cm SDF voxel)."""
+    tmp = tmp_path_factory.mktemp("optimize")
+    mesh = write(shell(4.0, 3.0) + [box(TABLE["size"], TABLE["center"])], tmp / "desk_room.ply")
+    return preprocess_scene(mesh, cache_root=tmp / "cache")
+
+
+@pytest.fixture(scope="module")
+def sdf(scene):
+    return TorchSDF(scene.sdf)
+
+
+@pytest.fixture(scope="module")
+def clean_walk(body, scene):
+    """The corpus' procedural walk (planted stance feet) along y = 0.75 past the desk, x 0.6 -> 3.4."""
+    rig = RigGeometry.from_joints(body.joint_names, body.rest_joints.double().numpy())
+    w = walk(np.array([[0.6, 0.75], [3.4, 0.75]]), scene.floor.floor_z, -np.pi / 2, body.bone_names, rig,
+             np.random.default_rng(0), FPS, GaitStyle())
+    return (pose_code.encode(torch.as_tensor(w.local, dtype=torch.float32)),
+            pose_code.rotmat_to_6d(torch.as_tensor(w.root, dtype=torch.float32)),
+            torch.as_tensor(w.transl, dtype=torch.float32))
+
+
+@pytest.fixture(scope="module")
+def spoiled(clean_walk):
+    """The walk as a completion network might spoil it: sunk 5 cm into the floor (ramped in over 10 frames
+    from the anchors at both ends), the pelvis swaying +-2 cm along x at 1.5 Hz (stance feet slide), and
+    9 frames pushed up to 23 cm sideways into the desk. Returns (pose, orient, transl, sunk, pushed)."""
+    pose, orient, transl = clean_walk
+    t = len(transl)
+    n = np.arange(t)
+    ramp = np.clip(np.minimum(n, t - 1 - n) / 10.0, 0, 1)
+    bad = transl.numpy().astype(np.float64).copy()
+    bad[:, 2] -= SINK_M * ramp
+    bad[:, 0] += 0.02 * np.sin(2 * np.pi * 1.5 * n / FPS) * ramp
+    pushed = np.flatnonzero(np.abs(transl[:, 0].numpy() - 2.0) < 0.15)
+    bad[pushed, 1] += 0.23 * np.sin(np.pi * (np.arange(len(pushed)) + 1) / (len(pushed) + 1))
+    return pose, orient, torch.as_tensor(bad, dtype=torch.float32), ramp == 1, pushed
+
+
+@pytest.fixture(scope="module")
+def anchors(spoiled):
+    return np.array([0, len(spoiled[2]) - 1])
+
+
+@pytest.fixture(scope="module")
+def optimised(body, scene, sdf, spoiled, anchors):
+    pose, orient, transl = spoiled[:3]
+    return optimize_motion(body, sdf, scene.floor, pose, orient, transl, anchors, MotionOptimConfig(), FPS)
+
+
+def joints_of(body, pose, orient, transl):
+    with torch.no_grad():
+        return body(pose, orient, transl).joints
+
+
+# ---- what the optimisation does ---------------------------------------------------------------
+
+def test_spoiled_walk_is_really_spoiled(body, scene, sdf, clean_walk, spoiled):
+    pose, orient, transl, _, pushed = spoiled
+    clean = penetration_stats(body, sdf, *clean_walk)
+    bad = penetration_stats(body, sdf, pose, orient, transl)
+    assert clean.max_m < 0.03 and bad.mean_m > 0.04 and bad.max_m > 0.06
+    desk = penetration_stats(body, sdf, pose[pushed], orient[pushed], transl[pushed])
+    assert desk.max_m > SINK_M + 0.01  # deeper than the floor: some vertices are in the desk
+    stance = detect_stance(body, scene.floor, pose, orient, transl, FPS)
+    assert foot_skate_m(body, scene.floor, pose, orient, transl, FPS, stance=stance) > 0.08
+    assert foot_skate_m(body, scene.floor, *clean_walk, FPS, stance=stance) < 0.02
+
+
+def test_optimisation_lifts_the_body_out_of_the_floor_and_the_desk(body, scene, sdf, spoiled, optimised):
+    pose, orient, transl, _, pushed = spoiled
+    before = penetration_stats(body, sdf, pose, orient, transl, ground=scene.floor)
+    after = penetration_stats(body, sdf, optimised.pose, optimised.global_orient, optimised.transl, ground=scene.floor)
+    assert after.mean_m < 0.05 * before.mean_m and after.max_m < 0.008
+    assert after.non_collision > before.non_collision
+    desk = penetration_stats(body, sdf, optimised.pose[pushed], optimised.global_orient[pushed],
+                             optimised.transl[pushed])
+    assert desk.max_m < 0.008
+    assert optimised.losses_after["penetration"] < 0.01 * optimised.losses_before["penetration"]
+    assert optimised.losses_after["total"] < optimised.losses_before["total"]
+
+
+def test_stance_feet_stop_sliding_and_land_on_the_floor(body, scene, spoiled, optimised):
+    pose, orient, transl = spoiled[:3]
+    stance = optimised.stance
+    assert stance.shape == (len(transl), 2) and 0.3 < float(stance.float().mean()) < 0.9
+    before = foot_skate_m(body, scene.floor, pose, orient, transl, FPS, stance=stance)
+    after = foot_skate_m(body, scene.floor, optimised.pose, optimised.global_orient, optimised.transl, FPS,
+                         stance=stance)
+    assert after < 0.2 * before
+    own = foot_skate_m(body, scene.floor, optimised.pose, optimised.global_orient, optimised.transl, FPS)
+    assert own < 0.2 * before  # with stance detected on the optimised motion itself
+    with torch.no_grad():
+        v = body(optimised.pose, optimised.global_orient, optimised.transl).vertices
+    lowest = torch.stack([v[:, body.parts[f], 2].amin(1) for f in ("left_foot", "right_foot")], 1)
+    gap = (lowest - scene.floor.floor_z)[stance]
+    assert float(gap.abs().median()) < 0.003 and float(gap.min()) > -0.006 and float(gap.max()) < 0.01
+
+
+def test_trajectory_stays_near_the_input(spoiled, optimised):
+    pose, orient, transl, sunk, _ = spoiled
+    d = (optimised.transl - transl).numpy()
+    assert np.abs(d[:, :2]).max() < 0.04  # sway and the push are resolved mostly by the legs and a small step
+    assert np.abs(d[:, :2]).mean() < 0.015
+    lift = d[sunk, 2]
+    assert 0.6 * SINK_M < np.median(lift) < 1.4 * SINK_M  # the sunk body comes up by about the sink
+    angle = pose_code.geodesic_angle(pose_code.sixd_to_rotmat(optimised.global_orient),
+                                     pose_code.sixd_to_rotmat(orient))
+    assert float(angle.max()) < np.radians(8)
+    # 6D codes come back orthonormal
+    r = pose_code.sixd_to_rotmat(optimised.pose.reshape(len(pose), -1, 6))
+    assert torch.allclose(pose_code.rotmat_to_6d(r).reshape(len(pose), -1), optimised.pose, atol=1e-6)
+
+
+def test_anchor_frames_stay_at_their_anchors(body, scene, sdf, spoiled, anchors, optimised):
+    pose, orient, transl = spoiled[:3]
+    j0 = joints_of(body, pose[anchors], orient[anchors], transl[anchors])
+    j1 = joints_of(body, optimised.pose[anchors], optimised.global_orient[anchors], optimised.transl[anchors])
+    assert float((j1 - j0).norm(dim=-1).max()) < 1e-4  # pinned
+    # held by the soft anchor term alone, they stay within a few mm
+    soft = optimize_motion(body, sdf, scene.floor, pose, orient, transl, anchors,
+                           MotionOptimConfig(pin_anchors=False), FPS)
+    j2 = joints_of(body, soft.pose[anchors], soft.global_orient[anchors], soft.transl[anchors])
+    assert float((j2 - j0).norm(dim=-1).max()) < 0.003
+    free = optimize_motion(body, sdf, scene.floor, pose, orient, transl, anchors,
+                           MotionOptimConfig(pin_anchors=False, w_anchor=0.0, iterations=30), FPS)
+    j3 = joints_of(body, free.pose[anchors], free.global_orient[anchors], free.transl[anchors])
+    assert float((j3 - j0).norm(dim=-1).max()) > 0.01  # without the term they drift by centimetres
+
+
+def test_same_input_gives_identical_output(body, scene, sdf, spoiled, anchors, optimised):
+    again = optimize_motion(body, sdf, scene.floor, *spoiled[:3], anchors, MotionOptimConfig(), FPS)
+    for a, b in ((again.pose, optimised.pose), (again.global_orient, optimised.global_orient),
+                 (again.transl, optimised.transl)):
+        assert torch.equal(a, b)
+    assert again.losses_after == optimised.losses_after and again.iterations == 100
+
+
+def test_a_batch_is_optimised_as_its_sequences_one_at_a_time(body, scene, sdf, spoiled, clean_walk):
+    config = MotionOptimConfig(iterations=15)
+    pose, orient, transl = spoiled[:3]
+    sub = slice(0, 60)
+    seqs = [(pose[sub], orient[sub], transl[sub]), tuple(x[sub] for x in clean_walk)]
+    anchors = [[0, 59], [0, 30]]
+    batch = optimize_motion(body, sdf, scene.floor, *(torch.stack(xs) for xs in zip(*seqs)), anchors, config, FPS)
+    assert batch.pose.shape == (2, 60, body.pose_dim) and batch.stance.shape == (2, 60, 2)
+    for k, (seq, frames) in enumerate(zip(seqs, anchors)):
+        alone = optimize_motion(body, sdf, scene.floor, *seq, frames, config, FPS)
+        assert torch.allclose(batch.transl[k], alone.transl, atol=2e-4)
+        assert torch.allclose(batch.pose[k], alone.pose, atol=2e-3)
+
+
+def test_zero_iterations_return_the_input(body, scene, sdf, spoiled, anchors):
+    pose, orient, transl = spoiled[:3]
+    res = optimize_motion(body, sdf, scene.floor, pose.numpy(), orient.numpy(), transl.numpy(), anchors,
+                          MotionOptimConfig(iterations=0), FPS)
+    rotations = lambda code: pose_code.sixd_to_rotmat(code.reshape(len(code), -1, 6))  # noqa: E731
+    assert torch.equal(res.transl, transl)
+    assert torch.allclose(rotations(res.pose), rotations(pose), atol=1e-6)  # the codes are re-orthonormalised
+    assert res.losses_after == pytest.approx(res.losses_before, rel=1e-3, abs=1e-9) and res.iterations == 0
+
+
+# ---- losses, lookups and the subset forward ---------------------------------------------------
+
+def test_floor_penetration_counts_in_full_below_a_thin_slab(scene, sdf):
+    """The shell's floor slab is 10 cm thick: 8 cm down, its SDF says 2 cm deep; the loss says 8 cm."""
+    ground = GroundHeight.from_floor(scene.floor)
+    p = torch.tensor([[1.0, 0.6, scene.floor.floor_z - 0.08], [1.0, 0.6, scene.floor.floor_z + 0.3]])
+    d = sdf(p)
+    assert -0.04 < float(d[0]) < 0.0
+    depth = penetration_depth(d, p[:, 2] - ground(p[:, :2]))
+    assert abs(float(depth[0]) - 0.08) < 0.01 and float(depth[1]) == 0.0
+    # resting parts may sink by their tolerance before they count
+    inside = torch.tensor([-0.015, -0.03])
+    assert torch.allclose(penetration_depth(inside, torch.ones(2), 0.02), torch.tensor([0.0, 0.01]))
+
+
+def test_only_seat_and_back_vertices_get_a_penetration_tolerance(body):
+    ids = optimization_vertex_ids(body, 4)
+    tol = penetration_tolerances(body, ids, 0.02)
+    resting = set(body.parts["buttocks"].tolist()) | set(body.parts["back"].tolist())
+    expected = torch.tensor([0.02 if int(v) in resting else 0.0 for v in ids])
+    assert torch.equal(tol, expected) and 10 < int((tol > 0).sum()) < 60
+
+
+def test_ground_height_reads_the_floor_maps(scene):
+    ground = GroundHeight.from_floor(scene.floor)
+    xy = torch.tensor([[2.0, 1.5], [0.5, 2.5], [50.0, -50.0]])  # under the desk, open floor, far off the map
+    z = ground(xy)
+    assert torch.allclose(z, torch.full((3,), scene.floor.floor_z), atol=0.03)
+    assert float(z[2]) == pytest.approx(scene.floor.floor_z)
+    assert float(GroundHeight.flat(0.4)(xy)[1]) == pytest.approx(0.4)
+
+
+def test_grid_sample_sdf_matches_torch_sdf(sdf):
+    g = torch.Generator().manual_seed(0)
+    lo = sdf.origin - 0.5
+    span = (sdf.shape - 1).float() * sdf.voxel_m + 1.0  # a margin off the grid on every side
+    points = (lo + torch.rand(4000, 3, generator=g) * span).requires_grad_(True)
+    fast = GridSampleSDF(sdf)
+    a, b = sdf(points), fast(points)
+    assert torch.allclose(a, b, atol=1e-5)
+    ga, = torch.autograd.grad(a.sum(), points)
+    gb, = torch.autograd.grad(b.sum(), points)
+    assert torch.allclose(ga, gb, atol=1e-2) and float((ga - gb).abs().mean()) < 1e-4
+
+
+def test_vertex_subset_forward_equals_the_full_forward(body):
+    g = torch.Generator().manual_seed(3)
+    n = len(body.bone_names)
+    axis = torch.nn.functional.normalize(torch.randn(6, n, 3, generator=g), dim=-1)
+    pose = pose_code.encode(pose_code.axis_angle_to_rotmat(axis * torch.rand(6, n, 1, generator=g)))
+    orient = pose_code.rotmat_to_6d(pose_code.random_rotmat((6,), generator=g))
+    transl = torch.randn(6, 3, generator=g)
+    full = body(pose, orient, transl)
+    ids = optimization_vertex_ids(body, 4)
+    assert 250 < len(ids) < 400 and set(body.parts["soles"].tolist()) <= set(ids.tolist())
+    sub = body(pose, orient, transl, vertex_ids=ids)
+    assert sub.vertices.shape == (6, len(ids), 3)
+    assert torch.allclose(sub.vertices, full.vertices[:, ids], atol=1e-5)
+    assert torch.equal(sub.joints, full.joints)
+    unsorted = torch.tensor([7, 3, 3, 1000])
+    assert torch.allclose(body(pose, orient, transl, vertex_ids=unsorted).vertices, full.vertices[:, unsorted],
+                          atol=1e-5)
+    with pytest.raises(BodyInputError, match="vertex_ids"):
+        body(pose, orient, transl, vertex_ids=torch.tensor([0, body.num_vertices]))
+    with pytest.raises(BodyInputError, match="vertex_ids"):
+        body(pose, orient, transl, vertex_ids=torch.tensor([0.5]))
+
+
+def test_bad_inputs_say_what_is_wrong(body, scene, sdf, spoiled):
+    pose, orient, transl = spoiled[:3]
+    bad = transl.clone()
+    bad[3, 1] = float("nan")
+    with pytest.raises(BodyInputError, match="transl holds NaN"):
+        optimize_motion(body, sdf, scene.floor, pose, orient, bad, [0])
+    with pytest.raises(BodyInputError, match="anchor_frames"):
+        optimize_motion(body, sdf, scene.floor, pose, orient, transl, [len(transl)])
+    with pytest.raises(BodyInputError, match="pose must be"):
+        optimize_motion(body, sdf, scene.floor, pose[:, :12], orient, transl, [0])
+    with pytest.raises(BodyInputError, match="share"):
+        optimize_motion(body, sdf, scene.floor, pose, orient[:-1], transl, [0])
+    with pytest.raises(ConfigError, match="fps"):
+        optimize_motion(body, sdf, scene.floor, pose, orient, transl, [0], fps=0.0)
+    with pytest.raises(ConfigError):
+        MotionOptimConfig(penetration_vertex_stride=0)

@@ -1,0 +1,177 @@
+"""`populate` end to end on a shipped sample room: every stage, every output file, with tiny trained
+completion networks (trained here for a few steps on a tiny corpus) beside the shipped stage-1/2 checkpoints."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow.dataset as ds
+import pytest
+import torch
+
+from scenemotion.body.pose_code import sixd_to_rotmat
+from scenemotion.completion.checkpoints import save_completion
+from scenemotion.completion.clips import build_clips
+from scenemotion.completion.train import train_model
+from scenemotion.config import DEFAULT_POPULATE, CompletionTrainConfig, CorpusConfig
+from scenemotion.datasets.corpus.build import build_corpus
+from scenemotion.datasets.corpus.store import load_corpus
+from scenemotion.errors import UnknownActionError
+from scenemotion.io.checkpoints import resolve_checkpoint_dir
+from scenemotion.io.glb import decode_body_animation, read_glb
+from scenemotion.pipeline import load_pipeline_models, populate
+from scenemotion.pipeline.outputs import MOTION_KEYS
+
+ROOM = Path(__file__).resolve().parents[1] / "data" / "scenes" / "apartment_0.ply"
+ACTIONS = ("sit", "lie", "stand")
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory) -> Path:
+    """Shipped anchor + mapper checkpoints and a tiny completion model trained on a tiny corpus."""
+    root = tmp_path_factory.mktemp("populate_models")
+    shipped = resolve_checkpoint_dir("data/checkpoints")
+    for name in ("anchor_pose_cvae", "anchor_place_refiner", "neural_mapper"):
+        for ext in (".pt", ".json"):
+            shutil.copy(shipped / f"{name}{ext}", root / f"{name}{ext}")
+    corpus_dir = root / "corpus"
+    build_corpus(CorpusConfig(rooms=2, minutes_per_room=0.25, episode_s=15.0, mocap=False, kinds=("bedroom", "living")),
+                 corpus_dir, cache_root=root / "cache")
+    clips = build_clips(load_corpus(corpus_dir), corpus_dir, stride=15, cache_root=root / "cache")
+    torch.manual_seed(0)
+    model, metrics = train_model(clips, CompletionTrainConfig(steps=40, batch=16, width=32, ff=64, layers=1,
+                                                              heads=2, latent=8, warmup_steps=5))
+    save_completion(model, root, {"test": True, "metrics": metrics["final"]})
+    return root
+
+
+@pytest.fixture(scope="module")
+def config(checkpoints):
+    return DEFAULT_POPULATE.with_checkpoints(str(checkpoints))
+
+
+@pytest.fixture(scope="module")
+def models(config):
+    return load_pipeline_models(config)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory, config, models):
+    out = tmp_path_factory.mktemp("populate_out")
+    cache = tmp_path_factory.mktemp("populate_cache")
+    result = populate(ROOM, ACTIONS, 2, 7, config, out=out, cache_root=str(cache), models=models)
+    return result, out, cache
+
+
+def _npz(folder: Path) -> dict:
+    with np.load(folder / "motion.npz") as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_outputs_follow_the_design_layout_with_consistent_frame_counts(run, models) -> None:
+    result, out, _ = run
+    seq = out / "apartment_0" / "sit-lie-stand_seed7"
+    assert sorted(p.name for p in seq.iterdir()) == ["report.json", "sample_0", "sample_1"]
+    for k in (0, 1):
+        folder = seq / f"sample_{k}"
+        assert sorted(p.name for p in folder.iterdir()) == ["motion.glb", "motion.npz", "preview.png"]
+        z = _npz(folder)
+        assert set(MOTION_KEYS) <= set(z)
+        t = len(z["transl"])
+        assert t > 2 * DEFAULT_POPULATE.completion.frames
+        assert z["global_orient"].shape == (t, 6) and z["pose"].shape == (t, models.body.pose_dim)
+        assert z["joints"].shape == (t, len(z["joint_names"]), 3)
+        assert z["frame_actions"].shape == (t,)
+        assert list(z["actions"]) == list(ACTIONS) and z["anchor_frames"].shape == (3,)
+        assert np.all(np.diff(z["anchor_frames"]) > 0) and z["anchor_frames"][-1] < t
+        assert float(z["fps"]) == 30.0 and str(z["body_model"]) == "anny/lowres"
+        assert z["path"].shape[1] == 3 and len(z["path"]) > 10
+        glb = read_glb(folder / "motion.glb")
+        times, verts = decode_body_animation(glb)
+        assert len(times) == t and verts.shape[1] == models.body.num_vertices
+    table = ds.dataset(out / "frames", format="parquet", partitioning="hive").to_table()
+    assert table.num_rows == sum(len(_npz(seq / f"sample_{k}")["transl"]) for k in (0, 1))
+    report = json.loads((out / "report.json").read_text())
+    scene = report["scenes"]["apartment_0"]
+    assert scene["status"] == "ok" and scene["error"] is None and len(scene["samples"]) == 2
+    for s in scene["samples"]:
+        assert {"metrics", "timings_s", "seed", "digests"} <= set(s)
+        assert set(s["digests"]["checkpoints"]) == {"anchor_pose_cvae", "anchor_place_refiner", "neural_mapper",
+                                                    "completion"}
+
+
+def test_anchor_frames_put_the_body_at_its_anchors(run) -> None:
+    result, out, _ = run
+    for r in result.samples:
+        z = _npz(r.folder)
+        f = z["anchor_frames"]
+        np.testing.assert_allclose(z["transl"][f], r.anchors.transl[0], atol=2e-3)
+        rot = lambda x: sixd_to_rotmat(torch.as_tensor(x, dtype=torch.float32)).numpy()  # noqa: E731
+        np.testing.assert_allclose(rot(z["global_orient"][f]), rot(r.anchors.global_orient[0]), atol=2e-3)
+        assert list(z["frame_actions"][f]) == list(ACTIONS)
+
+
+def test_the_same_seed_reproduces_every_file_byte_for_byte(run, config, models, tmp_path) -> None:
+    _, out, cache = run
+    populate(ROOM, ACTIONS, 2, 7, config, out=tmp_path, cache_root=str(cache), models=models)
+    rel = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file() and p.name != "report.json")
+    assert len(rel) == 7  # 2 × (npz, png, glb) + the frames table
+    for p in rel:
+        assert (out / p).read_bytes() == (tmp_path / p).read_bytes(), p
+
+
+def test_another_seed_gives_other_people(run, config, models, tmp_path) -> None:
+    result, _, cache = run
+    other = populate(ROOM, ACTIONS, 1, 8, config, cache_root=str(cache), models=models)
+    assert not np.allclose(other.samples[0].final.transl[:50], result.samples[0].final.transl[:50])
+
+
+def test_a_failed_stage_leaves_no_partial_sample_and_keeps_old_outputs(run, config, models, monkeypatch) -> None:
+    result, out, cache = run
+    folder = out / "apartment_0" / "sit-lie-stand_seed7" / "sample_0"
+    before = (folder / "motion.npz").read_bytes()
+
+    def broken_glb(path, *args, **kwargs):
+        Path(path).write_bytes(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr("scenemotion.io.glb.write_animated_glb", broken_glb)
+    with pytest.raises(OSError, match="disk full"):
+        populate(ROOM, ACTIONS, 1, 7, config, out=out, cache_root=str(cache), models=models)
+    assert (folder / "motion.npz").read_bytes() == before
+    assert not [p for p in folder.parent.iterdir() if p.name.startswith(".")]  # no staging folders left
+
+
+def test_bad_input_is_reported_as_failed_with_the_error(config, models, tmp_path) -> None:
+    with pytest.raises(UnknownActionError, match="fly"):
+        populate(ROOM, ("sit", "fly"), 1, 0, config, out=tmp_path, models=models)
+    report = json.loads((tmp_path / "report.json").read_text())
+    scene = report["scenes"]["apartment_0"]
+    assert scene["status"] == "failed" and "fly" in scene["error"]
+    assert not list(tmp_path.glob("apartment_0/*/sample_*"))
+
+
+# --- the shipped checkpoints (what `make demo` runs): the motion itself ----------------------------------
+
+@pytest.fixture(scope="module")
+def shipped(tmp_path_factory):
+    out = tmp_path_factory.mktemp("populate_shipped")
+    return populate(ROOM, ACTIONS, 1, 0, DEFAULT_POPULATE.replace(glb=False, preview=False), out=out,
+                    cache_root=str(tmp_path_factory.mktemp("populate_shipped_cache")))
+
+
+def test_no_joint_jumps_more_than_20_cm_between_frames(shipped) -> None:
+    z = _npz(shipped.samples[0].folder)
+    assert np.linalg.norm(np.diff(z["joints"], axis=0), axis=-1).max() < 0.2
+    np.testing.assert_allclose(z["transl"][z["anchor_frames"]], shipped.samples[0].anchors.transl[0], atol=2e-3)
+
+
+def test_optimisation_lowers_penetration_and_foot_skating(shipped) -> None:
+    m = shipped.samples[0].metrics
+    before = m["before_optimisation"]
+    assert m["penetration_mean_m"] < before["penetration_mean_m"]
+    assert m["foot_skate_mps"] < 0.5 * before["foot_skate_mps"]  # the same stance feet, before and after
+    assert m["non_collision"] >= before["non_collision"]
