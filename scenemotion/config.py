@@ -265,6 +265,7 @@ class CompletionConfig(_Config):
     frames: int = 60  #: M, frames per piece (paper: 60)
     fps: float = 30.0
     piece_length_m: float = 1.6  #: target path length of one piece; paths split into equal pieces near this
+    transition_piece_m: float = 0.5  #: path length of the piece next to a sit / lie / squat anchor (getting up or down)
     intermediate_action: str = "walk"  #: action label of the intermediate anchors at split points
     scene_points: int = 256  #: points of the local scene context (PointNet input)
     context_half_m: float = 1.5  #: scene points come from a box of ±this around the piece centre (x, y)

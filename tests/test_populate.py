@@ -12,6 +12,7 @@ import pyarrow.dataset as ds
 import pytest
 import torch
 
+from scenemotion.body import load_body
 from scenemotion.body.pose_code import sixd_to_rotmat
 from scenemotion.completion.checkpoints import save_completion
 from scenemotion.completion.clips import build_clips
@@ -24,6 +25,7 @@ from scenemotion.io.checkpoints import resolve_checkpoint_dir
 from scenemotion.io.glb import decode_body_animation, read_glb
 from scenemotion.pipeline import load_pipeline_models, populate
 from scenemotion.pipeline.outputs import MOTION_KEYS
+from scenemotion.pipeline.stages import posed_body
 
 ROOM = Path(__file__).resolve().parents[1] / "data" / "scenes" / "apartment_0.ply"
 ACTIONS = ("sit", "lie", "stand")
@@ -175,3 +177,33 @@ def test_optimisation_lowers_penetration_and_foot_skating(shipped) -> None:
     assert m["penetration_mean_m"] < before["penetration_mean_m"]
     assert m["foot_skate_mps"] < 0.5 * before["foot_skate_mps"]  # the same stance feet, before and after
     assert m["non_collision"] >= before["non_collision"]
+
+
+def test_pieces_join_without_visible_seams(shipped) -> None:
+    """At the joins of completed pieces the pelvis and joints accelerate no more than inside pieces."""
+    c = shipped.samples[0].completed
+    seams = c.seam_frames
+    assert len(seams) >= 1
+    joints = posed_body(load_body("anny", "lowres"), c.pose, c.global_orient, c.transl)[0].astype(float)
+    for x in (c.transl.astype(float)[:, None], joints):
+        acc = np.linalg.norm(np.diff(x, 2, axis=0), axis=-1).max(1)  # acc[i] is centred on frame i + 1
+        inner = np.ones(len(acc), bool)
+        for f in seams:
+            inner[max(0, f - 4):f + 3] = False
+        assert acc[seams - 1].max() <= np.percentile(acc[inner], 95)
+
+
+def test_cli_populates_and_reports_bad_input_in_one_line(checkpoints, tmp_path) -> None:
+    from typer.testing import CliRunner
+
+    from scenemotion.cli import app
+
+    common = ["--checkpoints", str(checkpoints), "--cache", str(tmp_path / "cache"), "--out", str(tmp_path / "out")]
+    ok = CliRunner().invoke(app, ["populate", str(ROOM), "--actions", "sit,stand", "--samples", "1", "--seed", "3",
+                                  "--no-optimize", "--export-vertices", "--no-glb", *common])
+    assert ok.exit_code == 0, ok.output
+    z = _npz(tmp_path / "out" / "apartment_0" / "sit-stand_seed3" / "sample_0")
+    assert z["vertices"].shape == (len(z["transl"]), 1229, 3) and z["faces"].shape[1] == 3
+    assert not (tmp_path / "out" / "apartment_0" / "sit-stand_seed3" / "sample_0" / "motion.glb").exists()
+    bad = CliRunner().invoke(app, ["populate", str(ROOM), "--actions", "sit,fly", *common])
+    assert bad.exit_code == 2 and "fly" in bad.output and "Traceback" not in bad.output

@@ -144,6 +144,7 @@ def train_from_corpus(corpus_dir: str | Path, out_dir: str | Path = DEFAULT_ANCH
         return out
     body = load_body("anny", "lowres")
     cache_root = Path(cache_root) if cache_root is not None else corpus_dir / "cache"
+    train = train.select(train.source == "procedural")  # the Place Refiner needs the room: mocap has none
     sel = _select(train, config.refiner_frames_per_action, rng)
     parts = []
     for room in np.unique(train.room_id[sel]):

@@ -85,6 +85,27 @@ def piece_count(length_m: float, piece_length_m: float) -> int:
     return max(1, int(round(length_m / piece_length_m)))
 
 
+#: anchors the body stands or walks at; any other (sit, lie, squat) gets a short transition piece
+UPRIGHT_ACTIONS = ("stand", "walk")
+
+
+def split_points(length_m: float, start_action: str, end_action: str, config: CompletionConfig) -> np.ndarray:
+    """Arc lengths (K + 1,) of the piece boundaries of a path, ends included.
+
+    A piece next to an anchor where the body is not upright (sit, lie, squat) covers only
+    `transition_piece_m` of the path: getting up or down takes most of its M frames, as in the corpus'
+    transitions. The rest is split into pieces of equal length near `piece_length_m`."""
+    head = config.transition_piece_m if start_action not in UPRIGHT_ACTIONS else 0.0
+    tail = config.transition_piece_m if end_action not in UPRIGHT_ACTIONS else 0.0
+    if head + tail >= 0.75 * length_m:  # too short for transitions and walking: equal pieces
+        n = piece_count(length_m, config.piece_length_m)
+        return np.linspace(0.0, length_m, n + 1)
+    middle = length_m - head - tail
+    n = piece_count(middle, config.piece_length_m)
+    inner = head + np.linspace(0.0, middle, n + 1)
+    return np.unique(np.concatenate([[0.0], inner, [length_m]]))
+
+
 def sample_path(path: PlannedPath, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(xy (K, 2), floor z (K,), yaw (K,)) of `path` at arc lengths `s` (K,)."""
     arc = arc_length(path.xy)
@@ -113,13 +134,10 @@ def standing_height(body: BodyModel, pose: torch.Tensor, canonical: torch.Tensor
     return (gap_m - v[:, soles, 2].amin(1)).numpy().astype(np.float64)
 
 
-def intermediate_states(paths: Sequence[PlannedPath], config: CompletionConfig, pose_model: PoseCVAE,
-                        body: BodyModel, generator: torch.Generator) -> list[list[AnchorState]]:
-    """Intermediate anchors at the split points of every path: per path a list (pieces − 1 states)."""
-    splits = []
-    for p in paths:
-        n = piece_count(p.length_m, config.piece_length_m)
-        splits.append(np.linspace(0.0, p.length_m, n + 1)[1:-1])
+def intermediate_states(paths: Sequence[PlannedPath], bounds: Sequence[np.ndarray], config: CompletionConfig,
+                        pose_model: PoseCVAE, body: BodyModel, generator: torch.Generator) -> list[list[AnchorState]]:
+    """Intermediate anchors at the inner piece boundaries `bounds` of every path (`split_points`)."""
+    splits = [b[1:-1] for b in bounds]
     total = int(sum(len(s) for s in splits))
     if total == 0:
         return [[] for _ in paths]
@@ -141,12 +159,11 @@ def intermediate_states(paths: Sequence[PlannedPath], config: CompletionConfig, 
 
 
 def make_pieces(anchors: Sequence[AnchorState], paths: Sequence[PlannedPath], inter: Sequence[Sequence[AnchorState]],
-                frames: int) -> list[list[Piece]]:
+                all_bounds: Sequence[np.ndarray], frames: int) -> list[list[Piece]]:
     """Per path, its pieces between consecutive states (anchor, intermediates…, next anchor)."""
     out = []
-    for i, (p, mids) in enumerate(zip(paths, inter)):
+    for i, (p, mids, bounds) in enumerate(zip(paths, inter, all_bounds)):
         states = [anchors[i], *mids, anchors[i + 1]]
-        bounds = np.linspace(0.0, p.length_m, len(states))
         pieces = []
         for j in range(len(states) - 1):
             s = np.linspace(bounds[j], bounds[j + 1], frames)
@@ -227,6 +244,13 @@ def complete_pieces(pieces: Sequence[Piece], model: MotionCompletion | None, sur
         yaw = np.stack([yaw_to_world(fr, y_local[b]) for b, fr in enumerate(frames)])
         canonical = out.canonical_orient.numpy().astype(np.float64)
         pose = out.pose.numpy().astype(np.float64)
+        # the decoders emit one token per `patch` frames; a moving average over exactly that many frames
+        # removes the period-`patch` stutter at token boundaries (the ends are re-pinned afterwards)
+        size = int(getattr(model, "patch", 1))
+        if size > 1:
+            yaw = np.unwrap(yaw, axis=1)
+            transl, yaw, canonical, pose = (ndimage.uniform_filter1d(x, size=size, axis=1, mode="nearest")
+                                            for x in (transl, yaw, canonical, pose))
     return PieceMotion(transl, np.unwrap(yaw, axis=1), canonical, pose)
 
 
@@ -265,6 +289,17 @@ def blend_seams(x: np.ndarray, seams: np.ndarray, half_width: int) -> np.ndarray
     return x + w * (smooth - x)
 
 
+def pin_frames(x: np.ndarray, frames: np.ndarray, targets: np.ndarray, half_width: int) -> np.ndarray:
+    """(T, F) with x[frames[i]] == targets[i] exactly: each residual is spread over ±`half_width` frames
+    with a triangular weight (1 at the frame), so pinning adds no step."""
+    out = x.copy()
+    t = np.arange(len(x))
+    for f, target in zip(frames, targets):
+        weight = np.clip(1.0 - np.abs(t - f) / (half_width + 1.0), 0.0, None)[:, None]
+        out = out + weight * (np.asarray(target, float)[None] - out[f][None])
+    return out
+
+
 def orthonormal_6d(x: np.ndarray) -> np.ndarray:
     """Re-orthonormalise 6D rotations (..., 6); pose codes (..., 6k) per bone."""
     shape = x.shape
@@ -288,8 +323,9 @@ def complete_sequence(scene: PreprocessedScene, anchors: Sequence[AnchorState], 
                           f"got {len(paths)}")
     gen = torch.Generator().manual_seed(int(seed))
     h, m = config.hold_frames, config.frames
-    inter = intermediate_states(paths, config, pose_model, body, gen)
-    per_path = make_pieces(anchors, paths, inter, m)
+    bounds = [split_points(p.length_m, anchors[i].action, anchors[i + 1].action, config) for i, p in enumerate(paths)]
+    inter = intermediate_states(paths, bounds, config, pose_model, body, gen)
+    per_path = make_pieces(anchors, paths, inter, bounds, m)
     flat = [pc for pieces in per_path for pc in pieces]
     if flat:
         if surface is None and method != "linear":
@@ -324,10 +360,19 @@ def complete_sequence(scene: PreprocessedScene, anchors: Sequence[AnchorState], 
     yaw = np.unwrap(yaw)
     seams_a = np.asarray(seams, int)
     w = config.seam_blend_frames
-    transl = blend_seams(transl, seams_a, w)
-    yaw = blend_seams(yaw[:, None], seams_a, w)[:, 0]
-    canonical = orthonormal_6d(blend_seams(canonical, seams_a, w))
-    pose = orthonormal_6d(blend_seams(pose, seams_a, w))
+    # joins between pieces and the starts / stops at interaction anchors are blended alike; the anchor
+    # frames are then pinned back onto their anchors (a triangular correction over the same window)
+    joins = np.asarray(sorted({*seams, *anchor_frames[1:], *(f + 1 for f in anchor_frames[:-1])}), int)
+    joins = joins[(joins > 0) & (joins < len(transl) - 1)]
+    frames_a = np.asarray(anchor_frames, int)
+    transl, yaw, canonical, pose = (blend_seams(x, joins, w) for x in (transl, yaw[:, None], canonical, pose))
+    # yaw is unwrapped along the sequence: each anchor's yaw is taken on the branch of its frame
+    yaw_targets = yaw[frames_a, 0] + _wrap(np.array([a.yaw for a in anchors]) - yaw[frames_a, 0])
+    transl = pin_frames(transl, frames_a, np.stack([a.transl for a in anchors]), w)
+    yaw = pin_frames(yaw, frames_a, yaw_targets[:, None], w)[:, 0]
+    canonical = pin_frames(canonical, frames_a, np.stack([a.canonical for a in anchors]).astype(float), w)
+    pose = pin_frames(pose, frames_a, np.stack([a.pose for a in anchors]).astype(float), w)
+    canonical, pose = orthonormal_6d(canonical), orthonormal_6d(pose)
     orient = with_heading(torch.as_tensor(canonical, dtype=torch.float32), torch.as_tensor(yaw, dtype=torch.float32))
     return CompletedMotion(transl=transl.astype(np.float32), global_orient=orient.numpy(), pose=pose.astype(np.float32),
                            frame_actions=frame_actions, anchor_frames=np.asarray(anchor_frames),

@@ -190,17 +190,37 @@ def _second_difference(x: Tensor) -> Tensor:
     return x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]
 
 
-def smoothness_loss(joints: Tensor, transl: Tensor, pose: Tensor) -> Tensor:
-    """`(B,)` mean squared second differences (per frame², not per second²) of joints, pelvis and pose code.
+#: a joint's second difference more than this above its value in the input motion (metres per frame²,
+#: 9 m/s² at 30 fps) counts as a spike the optimisation made
+SPIKE_M = 0.01
+SPIKE_WEIGHT = 1000.0
+
+
+def joint_acceleration(joints: Tensor) -> Tensor:
+    """`(B, T − 2, J)` norm of the second differences of joints `(B, T, J, 3)` (metres per frame²)."""
+    return _second_difference(joints).norm(dim=-1)
+
+
+def smoothness_loss(joints: Tensor, transl: Tensor, pose: Tensor, acc0: Tensor | None = None) -> Tensor:
+    """`(B,)` mean squared second differences (per frame², not per second²) of joints, pelvis and pose code,
+    plus a spike term.
 
     `joints (B, T, J, 3)` and `transl (B, T, 3)` in metres (squared norm per joint, mean over joints and
-    frames), `pose (B, T, D)` the 6D pose code (mean over entries and frames). 0 for fewer than 3 frames.
+    frames), `pose (B, T, D)` the 6D pose code (mean over entries and frames). A mean over joints and
+    frames hardly sees one limb flipping in one frame, so the spike term adds, per frame, the squared
+    excess of each joint's second difference over its input value `acc0 (B, T − 2, J)` (from
+    `joint_acceleration` of the motion before optimisation; 0 if None) plus SPIKE_M, summed over joints.
+    0 for fewer than 3 frames.
     """
     if joints.shape[1] < 3:
         return joints.new_zeros(joints.shape[0])
-    return (_second_difference(joints).square().sum(-1).mean((1, 2))
+    acc = _second_difference(joints)
+    base = acc0 if acc0 is not None else torch.zeros_like(acc[..., 0])
+    spike = (acc.norm(dim=-1) - base - SPIKE_M).clamp(min=0.0).square().sum(2).mean(1)
+    return (acc.square().sum(-1).mean((1, 2))
             + _second_difference(transl).square().sum(-1).mean(1)
-            + _second_difference(pose).square().mean((1, 2)))
+            + _second_difference(pose).square().mean((1, 2))
+            + SPIKE_WEIGHT * spike)
 
 
 def trajectory_fidelity_loss(transl: Tensor, transl0: Tensor, global_orient: Tensor, global_orient0: Tensor) -> Tensor:

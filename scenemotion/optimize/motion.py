@@ -135,7 +135,8 @@ class MotionObjective:
         self.right = _positions_in(self.vertex_ids, body.parts["right_foot"])
         self.tolerance = penetration_tolerances(body, self.vertex_ids, config.penetration_contact_tolerance_m)
         with torch.no_grad():
-            centroid, lowest, _, _ = self._pose(pose0, orient0, transl0)
+            centroid, lowest, _, joints0 = self._pose(pose0, orient0, transl0)
+            self.acc0 = losses.joint_acceleration(joints0) if joints0.shape[1] >= 3 else None
             self.stance = losses.detect_stance(centroid, lowest, self.ground(centroid[..., :2]), self.fps,
                                                config.stance_speed_mps, config.stance_height_m)
 
@@ -157,7 +158,7 @@ class MotionObjective:
             "foot_skate": losses.foot_skate_loss(centroid, self.stance, self.fps),
             "penetration": losses.penetration_loss(self.sdf(verts), verts[..., 2] - self.ground(verts[..., :2]),
                                                    self.tolerance),
-            "smooth": losses.smoothness_loss(joints, transl, pose),
+            "smooth": losses.smoothness_loss(joints, transl, pose, self.acc0),
             "fidelity": losses.trajectory_fidelity_loss(transl, self.transl0, orient, self.orient0),
             "pose_fidelity": losses.pose_fidelity_loss(pose, self.pose0),
             "anchor": losses.anchor_loss(pose, orient, transl, self.pose0, self.orient0, self.transl0, self.anchors),

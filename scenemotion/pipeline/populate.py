@@ -34,6 +34,7 @@ from scenemotion.pipeline.quality import motion_quality
 from scenemotion.pipeline.stages import FinalMotion, derive_seed, posed_body, run_anchors, run_completion, \
     run_optimisation, run_planning
 from scenemotion.planning.plan import PlannedPath, Planner
+from scenemotion.threads import single_thread
 
 StageCallback = Callable[[str, int], None]  # (stage name, sample index)
 
@@ -195,8 +196,9 @@ def populate(scene: str | Path, actions: Sequence[str], n_samples: int = 1, seed
         planner = Planner(pre, config.plan, mapper=models.mapper)
         surface = SceneSurface(pre) if config.completion_method != "linear" else None
         sdf = TorchSDF(pre.sdf)
-        samples = [_sample(pre, actions, k, sample_seed(seed, k), config, models, planner, surface, sdf, str(scene),
-                           on_stage) for k in range(n_samples)]
+        with single_thread():
+            samples = [_sample(pre, actions, k, sample_seed(seed, k), config, models, planner, surface, sdf,
+                               str(scene), on_stage) for k in range(n_samples)]
         if out_dir is not None:
             t2 = time.perf_counter()
             mesh = None

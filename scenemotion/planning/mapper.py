@@ -9,7 +9,6 @@ unit vectors of the 8 directions and d the normalised moving direction of a 60-f
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +17,7 @@ import torch
 from torch import nn
 
 from scenemotion.io.checkpoints import load_checkpoint, resolve_checkpoint_dir, save_checkpoint
+from scenemotion.threads import single_thread
 from scenemotion.planning.astar import DIRECTION_UNITS
 
 MODEL = "neural_mapper"
@@ -106,17 +106,6 @@ class NeuralMapper(nn.Module):
         with single_thread():
             p = self.decode(ctx, z)
         return (p / p.max(1, keepdim=True).values).numpy().astype(np.float32)
-
-
-@contextlib.contextmanager
-def single_thread():
-    """Run torch on one intra-op thread inside the block, restoring the previous setting after."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 def save_mapper(model: NeuralMapper, out_dir: str | Path, sidecar: dict[str, Any]) -> Path:

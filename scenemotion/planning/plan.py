@@ -25,7 +25,8 @@ from scenemotion.errors import ConfigError, UnreachableError
 from scenemotion.geometry.floor import FloorMaps
 from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.planning.astar import GridSearch
-from scenemotion.planning.mapper import NeuralMapper, load_mapper, single_thread
+from scenemotion.planning.mapper import NeuralMapper, load_mapper
+from scenemotion.threads import single_thread
 
 Method = Literal["neural", "standard", "random", "shared"]
 METHODS: tuple[str, ...] = ("neural", "standard", "random", "shared")
