@@ -27,8 +27,11 @@ def load_completion(checkpoint_dir: str | Path) -> tuple[MotionCompletion, str]:
 
 
 def save_completion(model: MotionCompletion, out_dir: str | Path, sidecar: dict[str, Any]) -> Path:
-    """Write `<out_dir>/completion.pt` and `completion.json` atomically; returns the .pt path."""
-    return save_checkpoint(model, MODEL, out_dir, init=model.init_kwargs(), sidecar=sidecar)
+    """Write `<out_dir>/completion.pt` and `completion.json` atomically; returns the .pt path.
+
+    The 6 M weights are stored as float16 (12 MB instead of 25 MB, under the repository's 20 MB limit
+    per file); they are trained and run in float32."""
+    return save_checkpoint(model, MODEL, out_dir, init=model.init_kwargs(), sidecar=sidecar, half=True)
 
 
 __all__ = ["MODEL", "TRAIN_HINT", "checkpoint_path", "load_completion", "save_completion"]

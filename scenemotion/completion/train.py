@@ -52,7 +52,9 @@ def train_model(train: ClipSet, config: CompletionTrainConfig = CompletionTrainC
                 completion: CompletionConfig = DEFAULT_COMPLETION, log: Callable[[str], None] | None = None,
                 log_every: int = 50) -> tuple[MotionCompletion, dict[str, Any]]:
     """Adam on `MotionCompletion.loss` over random minibatches of `train` (seeded; no global RNG);
-    returns the model in eval mode and the training metrics (last-50-step means, loss curve, timings)."""
+    returns the model in eval mode, its weights rounded to the float16 values its checkpoint stores
+    (so evaluation and a save/load round trip see the shipped model), and the training metrics
+    (last-50-step means, loss curve, timings)."""
     t0 = time.perf_counter()
     model = make_model(train.pose.shape[2], config, completion)
     model.set_normalisation(train.target(), torch.as_tensor(train.scene))
@@ -83,10 +85,21 @@ def train_model(train: ClipSet, config: CompletionTrainConfig = CompletionTrainC
                 log(f"step {step + 1:>5}/{config.steps}  {time.perf_counter() - t0:7.1f} s  "
                     + "  ".join(f"{k} {v:.4f}" for k, v in mean.items()))
     model.eval()
+    round_to_half(model)
     train_s = time.perf_counter() - t0
     final = {k: float(np.mean([h[k] for h in hist])) for k in hist[0]} if hist else {}
     return model, {"final": final, "curve": curve, "train_s": train_s,
                    "s_per_step": train_s / max(1, config.steps), "clips": len(train)}
+
+
+def round_to_half(model: torch.nn.Module) -> None:
+    """Round every floating-point tensor of the state dict (what a checkpoint stores; derived buffers
+    such as the positional encoding are rebuilt on load and stay exact) to its nearest float16 value,
+    in place, kept float32."""
+    with torch.no_grad():
+        for t in model.state_dict().values():
+            if t.is_floating_point():
+                t.copy_(t.half().float())
 
 
 def _angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

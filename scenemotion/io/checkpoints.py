@@ -21,17 +21,24 @@ FORMAT = "scenemotion.checkpoint/1"
 
 
 def save_checkpoint(model: torch.nn.Module, name: str, out_dir: str | Path, init: dict[str, Any],
-                    sidecar: dict[str, Any]) -> Path:
-    """Write `<out_dir>/<name>.pt` and `<name>.json`; returns the .pt path."""
+                    sidecar: dict[str, Any], half: bool = False) -> Path:
+    """Write `<out_dir>/<name>.pt` and `<name>.json`; returns the .pt path.
+
+    `half`: store floating-point tensors as float16 (half the file; `load_checkpoint` casts them back
+    into the model's float32 parameters), for models too large to ship in the repository otherwise."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    state = model.state_dict()
+    if half:
+        state = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
     buf = io.BytesIO()
-    torch.save({"format": FORMAT, "class": type(model).__name__, "init": init, "state": model.state_dict()}, buf)
+    torch.save({"format": FORMAT, "class": type(model).__name__, "init": init, "state": state}, buf)
     path = out_dir / f"{name}.pt"
     data = buf.getvalue()
     write_bytes_atomic(path, data)
     write_json_atomic(out_dir / f"{name}.json", {"format": FORMAT, "model": name,
-                                                  "sha256": hashlib.sha256(data).hexdigest(), **sidecar})
+                                                  "sha256": hashlib.sha256(data).hexdigest(),
+                                                  "weights_dtype": "float16" if half else "float32", **sidecar})
     return path
 
 
