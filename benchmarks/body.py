@@ -12,7 +12,6 @@ since no licensed SMPL-X file ships. Times are the median of `--runs` runs after
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
 import time
@@ -24,21 +23,10 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from measure import median_ms  # noqa: E402
 from scenemotion.body import load_body, pose_code  # noqa: E402
 from scenemotion.body.anny_body import RIG, TOPOLOGIES  # noqa: E402
 from scenemotion.body.build import repo_anny_cache  # noqa: E402
-
-
-def median_ms(fn: Callable[[], None], runs: int, warmup: int = 3) -> float:
-    """Median wall time of `fn` in milliseconds after `warmup` untimed calls."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
 
 
 def ours_case(body, batch: int, backward: bool) -> Callable[[], None]:

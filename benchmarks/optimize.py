@@ -20,12 +20,9 @@ and forward + backward alone at T frames, all vertices vs the default subset (me
 from __future__ import annotations
 
 import argparse
-import resource
-import statistics
 import sys
 import time
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -34,6 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
+from measure import median_ms, peak_rss_mb  # noqa: E402
 from conftest import box, shell, write  # noqa: E402
 from scenemotion.body import load_body, pose_code  # noqa: E402
 from scenemotion.config import MotionOptimConfig  # noqa: E402
@@ -62,21 +60,6 @@ def spoiled_walk(body, floor_z: float, frames: int) -> tuple[torch.Tensor, torch
     return (pose_code.encode(torch.as_tensor(w.local[:frames], dtype=torch.float32)),
             pose_code.rotmat_to_6d(torch.as_tensor(w.root[:frames], dtype=torch.float32)),
             torch.as_tensor(transl, dtype=torch.float32))
-
-
-def median_ms(fn: Callable[[], None], runs: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
-
-
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def main() -> None:
@@ -150,7 +133,7 @@ def main() -> None:
                     def fn(vid=vid) -> None:
                         with torch.no_grad():
                             body(pose, orient, transl, vertex_ids=vid)
-                row.append(median_ms(fn, args.runs))
+                row.append(median_ms(fn, args.runs, warmup=2))
         print(f"| {t} | " + " | ".join(f"{x:.1f}" for x in row) + " |")
     print(f"\npeak RSS {peak_rss_mb():.0f} MB")
 

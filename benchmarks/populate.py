@@ -12,7 +12,6 @@ and the peak resident memory of the process.
 from __future__ import annotations
 
 import argparse
-import resource
 import statistics
 import sys
 import tempfile
@@ -24,6 +23,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from measure import peak_rss_mb  # noqa: E402
 from scenemotion.config import DEFAULT_POPULATE  # noqa: E402
 from scenemotion.pipeline import load_pipeline_models, populate  # noqa: E402
 
@@ -62,7 +62,7 @@ def main() -> None:
         rows["total"].append(total)
         frames.append(sample.metrics["frames"])
 
-    peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
+    peak_gb = peak_rss_mb() / 1024
     print(f"populate {Path(args.scene).name} --actions {args.actions} --samples 1, {args.repeat} seeds, "
           f"{args.threads} torch thread(s); models loaded once in {load_s:.2f} s; "
           f"frames per run {min(frames)}–{max(frames)}")

@@ -24,12 +24,13 @@ from scenemotion.anchors.sample import split_heading, with_heading
 from scenemotion.body.base import BodyModel
 from scenemotion.body.pose_code import rotmat_to_6d, sixd_to_rotmat
 from scenemotion.completion.context import SceneSurface, piece_center
-from scenemotion.completion.frames import LocalFrame, local_frame, points_to_local, points_to_world, yaw_to_local, \
-    yaw_to_world
+from scenemotion.completion.frames import LocalFrame, local_frame, points_to_local, points_to_world, wrap_angle, \
+    yaw_to_local, yaw_to_world
 from scenemotion.completion.model import CompletionCondition, MotionCompletion
 from scenemotion.config import DEFAULT_COMPLETION, CompletionConfig
 from scenemotion.errors import ConfigError
 from scenemotion.geometry.preprocessed import PreprocessedScene
+from scenemotion.metrics.paths import arclength
 from scenemotion.planning.plan import PlannedPath
 
 CompletionMethod = Literal["ours", "ours_star", "linear"]
@@ -75,11 +76,6 @@ def anchor_states(actions: Sequence[str], pose: np.ndarray, global_orient: np.nd
 
 # --- path pieces --------------------------------------------------------------------------------
 
-def arc_length(xy: np.ndarray) -> np.ndarray:
-    """Cumulative arc length (P,) of a polyline (P, 2)."""
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-
-
 def piece_count(length_m: float, piece_length_m: float) -> int:
     """Pieces of about `piece_length_m` a path of `length_m` splits into (at least one)."""
     return max(1, int(round(length_m / piece_length_m)))
@@ -108,7 +104,7 @@ def split_points(length_m: float, start_action: str, end_action: str, config: Co
 
 def sample_path(path: PlannedPath, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(xy (K, 2), floor z (K,), yaw (K,)) of `path` at arc lengths `s` (K,)."""
-    arc = arc_length(path.xy)
+    arc = arclength(path.xy)
     xy = np.stack([np.interp(s, arc, path.xy[:, k]) for k in range(2)], 1)
     z = np.interp(s, arc, path.z)
     yaw = np.interp(s, arc, np.unwrap(path.yaw))
@@ -254,10 +250,6 @@ def complete_pieces(pieces: Sequence[Piece], model: MotionCompletion | None, sur
     return PieceMotion(transl, np.unwrap(yaw, axis=1), canonical, pose)
 
 
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return (angle + np.pi) % (2 * np.pi) - np.pi
-
-
 def pin_to_states(motion: PieceMotion, pieces: Sequence[Piece]) -> PieceMotion:
     """Add to each piece the linear ramp of residuals that makes frame 0 its start state and frame M−1 its
     end state exactly (the networks get close; the joins must be exact)."""
@@ -269,8 +261,8 @@ def pin_to_states(motion: PieceMotion, pieces: Sequence[Piece]) -> PieceMotion:
 
     get = lambda which, name: np.stack([np.asarray(getattr(getattr(pc, which), name), float) for pc in pieces])  # noqa: E731
     transl = ramp(motion.transl, get("start", "transl"), get("end", "transl"))
-    y0 = motion.yaw[:, 0] + _wrap(get("start", "yaw") - motion.yaw[:, 0])
-    y1 = motion.yaw[:, -1] + _wrap(get("end", "yaw") - motion.yaw[:, -1])
+    y0 = motion.yaw[:, 0] + wrap_angle(get("start", "yaw") - motion.yaw[:, 0])
+    y1 = motion.yaw[:, -1] + wrap_angle(get("end", "yaw") - motion.yaw[:, -1])
     yaw = ramp(motion.yaw[..., None], y0[:, None], y1[:, None])[..., 0]
     canonical = ramp(motion.canonical, get("start", "canonical"), get("end", "canonical"))
     pose = ramp(motion.pose, get("start", "pose"), get("end", "pose"))
@@ -367,7 +359,7 @@ def complete_sequence(scene: PreprocessedScene, anchors: Sequence[AnchorState], 
     frames_a = np.asarray(anchor_frames, int)
     transl, yaw, canonical, pose = (blend_seams(x, joins, w) for x in (transl, yaw[:, None], canonical, pose))
     # yaw is unwrapped along the sequence: each anchor's yaw is taken on the branch of its frame
-    yaw_targets = yaw[frames_a, 0] + _wrap(np.array([a.yaw for a in anchors]) - yaw[frames_a, 0])
+    yaw_targets = yaw[frames_a, 0] + wrap_angle(np.array([a.yaw for a in anchors]) - yaw[frames_a, 0])
     transl = pin_frames(transl, frames_a, np.stack([a.transl for a in anchors]), w)
     yaw = pin_frames(yaw, frames_a, yaw_targets[:, None], w)[:, 0]
     canonical = pin_frames(canonical, frames_a, np.stack([a.canonical for a in anchors]).astype(float), w)

@@ -26,7 +26,7 @@ from scenemotion.geometry.bps import BPSFeatures
 from scenemotion.geometry.floor import FloorMaps
 from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.geometry.sdf import GridSpec, SDFGrid
-from scenemotion.io.tensors import tensor_array, tensor_column, write_parquet
+from scenemotion.io.tensors import json_metadata, tensor_array, tensor_column, write_parquet
 
 FORMAT = "scenemotion.scene-cache/1"
 MANIFEST = "manifest.json"
@@ -105,7 +105,7 @@ class SceneCache:
 
 
 def _meta(**values: Any) -> dict[bytes, bytes]:
-    return {k.encode(): json.dumps(v).encode() for k, v in values.items()}
+    return json_metadata(values)
 
 
 def _parquet_bytes(table: pa.Table) -> bytes:

@@ -6,13 +6,19 @@ size/speed for smooth float grids (SDFs, height maps).
 
 from __future__ import annotations
 
-from typing import Any, BinaryIO
+import json
+from typing import Any, BinaryIO, Mapping
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 PARQUET_OPTIONS: dict[str, Any] = {"compression": "zstd", "use_dictionary": False}
+
+
+def json_metadata(meta: Mapping[str, Any]) -> dict[bytes, bytes]:
+    """Parquet schema metadata: each value JSON-encoded under its key (read back with `json.loads`)."""
+    return {k.encode(): json.dumps(v).encode() for k, v in meta.items()}
 
 
 def tensor_array(batch: np.ndarray) -> pa.ExtensionArray:

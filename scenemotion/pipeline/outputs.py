@@ -24,7 +24,7 @@ import numpy as np
 import pyarrow as pa
 
 from scenemotion.io.atomic import atomic_path, write_json_atomic
-from scenemotion.io.tensors import tensor_array, write_parquet
+from scenemotion.io.tensors import json_metadata, tensor_array, write_parquet
 
 REPORT_FORMAT = "scenemotion.report/1"
 MOTION_KEYS = ("fps", "transl", "global_orient", "pose", "joints", "joint_names", "actions", "anchor_frames", "path",
@@ -79,7 +79,7 @@ def write_frames(out: Path, scene_id: str, sequence_id: str, samples: Sequence[d
         "frame": pa.array(np.concatenate(cols["frame"])),
         "action": pa.array(np.concatenate(cols["action"]), pa.string()),
         **{k: tensor_array(np.concatenate(cols[k])) for k in ("transl", "global_orient", "pose", "joints")},
-    }).replace_schema_metadata({k.encode(): json.dumps(v).encode() for k, v in meta.items()})
+    }).replace_schema_metadata(json_metadata(meta))
     path = frames_file(out, scene_id, sequence_id)
     with atomic_path(path) as tmp:
         write_parquet(table, str(tmp))

@@ -20,7 +20,7 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from scenemotion.io.atomic import atomic_path
-from scenemotion.io.tensors import tensor_array, tensor_column, write_parquet
+from scenemotion.io.tensors import json_metadata, tensor_array, tensor_column, write_parquet
 
 FORMAT = "scenemotion.corpus/1"
 MANIFEST = "manifest.json"
@@ -61,7 +61,7 @@ def write_room(out: Path, table: FrameTable, meta: dict[str, Any]) -> Path:
         "pose": tensor_array(table.pose.astype(np.float32)),
         "joints": tensor_array(table.joints.astype(np.float32)),
         "max_penetration_m": pa.array(table.max_penetration_m.astype(np.float32)),
-    }).replace_schema_metadata({k.encode(): json.dumps(v).encode() for k, v in meta.items()})
+    }).replace_schema_metadata(json_metadata(meta))
     path = room_file(out, table.split, table.room_id)
     with atomic_path(path) as tmp:
         write_parquet(arrow, str(tmp))
