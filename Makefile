@@ -16,7 +16,7 @@ setup: $(STAMP)
 $(STAMP):
 	@bash scripts/ensure_system_packages.sh
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	@$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[test]'
+	@$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[test,orchestration]'
 	@rm -f $(VENV)/.installed-*
 	@touch $@
 

@@ -2,23 +2,20 @@
 with a naturalness proxy, on the corpus test rooms (or the sample rooms without a corpus).
 
     python benchmarks/planning.py [--corpus CORPUS_DIR] [--cache DIR] [--samples 50] [--pairs 4]
-        [--parts speed,table2] [--rounds 5] [--threads 1] [--checkpoint DIR] [--compare-checkpoint DIR]
+        [--parts speed,table2] [--rounds 5] [--threads 1] [--checkpoint DIR] [--compare-checkpoint DIR] [--quick]
 
 Speed: ms per query on the same grids and start/goal pairs for our numba A* (standard cost, and
 the Neural Mapper cost with m precomputed; the per-path m evaluation is timed apart), our previous
 numba kernel (kept below as a peer), networkx `astar_path` on the same 8-connected graph (built
 once, not timed), and a plain-Python heapq A*; every peer is checked to return the same least cost.
 Times are the median over `--rounds` rounds of the mean over the queries (the machine is shared).
-Diversity: per start/goal pair, `--samples` paths per method; at 1/6 … 5/6 of arc length the
-distance to the standard-A* path at the same fraction; the standard deviation over samples, averaged
-over pairs. Naturalness: turning angle per metre (paths resampled every 0.25 m, so gait sway and
-grid steps below that scale do not count), mean clearance (distance to the nearest obstacle
-column), length over the standard-A* length, and the mean distance to the human-like corpus path
-between the same ends. The corpus' human-like paths give the reference row. With a corpus, a last
-table scores each Neural Mapper checkpoint on the test clips' walking directions (see
-`scenemotion.planning.train.evaluate_mapper`); `--compare-checkpoint` adds another checkpoint's rows.
+Table 2 is the library's measurement (`scenemotion.evaluation.paths_table`, the Table 2 part of
+`scenemotion evaluate`: STD at 1/6 … 5/6 of arc length against standard A*, turning per metre, clearance,
+length over standard A*, distance to the corpus' human walk between the same ends), with rows for λ = 1
+and for other Neural Mapper checkpoints (`--compare-checkpoint`) added. With a corpus, a last table
+scores each Neural Mapper checkpoint on the test clips' walking directions (see
+`scenemotion.planning.train.evaluate_mapper`).
 """
-
 from __future__ import annotations
 
 import argparse
@@ -35,7 +32,12 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from scenemotion.config import DEFAULT_PLAN, DEFAULT_PREPROCESS  # noqa: E402
-from scenemotion.datasets.corpus.paths import grid_graph, resample  # noqa: E402
+from scenemotion.datasets.corpus.paths import grid_graph  # noqa: E402
+from scenemotion.evaluation import EvalSettings, RoomSpec, corpus_rooms, load_eval_models  # noqa: E402
+from scenemotion.evaluation import paths_table  # noqa: E402
+from scenemotion.evaluation.paths_table import PathMethod, default_methods, path_table_room, query_pairs  # noqa: E402
+from scenemotion.evaluation.report import table2_markdown  # noqa: E402
+from scenemotion.evaluation.rooms import load_room  # noqa: E402
 from scenemotion.geometry.preprocess import preprocess_scene  # noqa: E402
 from scenemotion.planning import GridSearch, Planner  # noqa: E402
 from scenemotion.planning.astar import DIRECTIONS  # noqa: E402
@@ -222,21 +224,6 @@ def synthetic_grid(n: int = 200, seed: int = 0) -> np.ndarray:
     return w
 
 
-def query_pairs(walkable: np.ndarray, n: int, seed: int, min_cells: int = 40) -> list[tuple[tuple, tuple]]:
-    from scipy import ndimage
-
-    labels, _ = ndimage.label(walkable, structure=np.ones((3, 3)))
-    big = np.bincount(labels.ravel())[1:].argmax() + 1
-    cells = np.argwhere(labels == big)
-    rng = np.random.default_rng(seed)
-    out = []
-    while len(out) < n:
-        a, b = cells[rng.integers(len(cells), size=2)]
-        if np.abs(a - b).max() >= min_cells:
-            out.append((tuple(int(v) for v in a), tuple(int(v) for v in b)))
-    return out
-
-
 def _ms(fn, reps: int) -> float:
     t = time.perf_counter()
     for _ in range(reps):
@@ -292,97 +279,13 @@ def speed_table(grids: dict[str, tuple[np.ndarray, object]], queries: int, peer_
     return rows
 
 
-# --- Table 2 --------------------------------------------------------------------------------------
-def at_fractions(xy: np.ndarray) -> np.ndarray:
-    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    s = np.concatenate([[0], np.cumsum(seg)])
-    t = FRACTIONS * s[-1]
-    return np.stack([np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])], 1)
-
-
-def naturalness(xy: np.ndarray, floor) -> tuple[float, float]:
-    """(turning angle per metre (deg/m) at 0.25 m resampling, mean clearance (m))."""
-    length = np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()
-    r = resample(xy, 0.25)
-    d = np.diff(r, axis=0)
-    head = np.arctan2(d[:, 1], d[:, 0])
-    turn = np.abs((np.diff(head) + np.pi) % (2 * np.pi) - np.pi).sum() if len(head) > 1 else 0.0
-    ij = np.clip(floor.cell_of(xy), 0, np.array(floor.walkable.shape) - 1)
-    return float(np.degrees(turn) / max(length, 1e-9)), float(floor.clearance[ij[:, 0], ij[:, 1]].mean())
-
-
-def mean_dist_to(xy: np.ndarray, ref: np.ndarray) -> float:
-    from scipy.spatial import cKDTree
-
-    return float(cKDTree(resample(ref, 0.05)).query(resample(xy, 0.05))[0].mean())
-
-
-def human_paths(corpus_dir: Path, room_id: str, min_len_m: float = 2.0) -> list[np.ndarray]:
-    """Contiguous walk runs (P, 2) of a corpus room, pelvis xy, at least `min_len_m` long."""
-    from scenemotion.datasets.corpus.store import load_corpus
-
-    c = load_corpus(corpus_dir)
-    out = []
-    sel = (c.room_id == room_id) & (c.action == "walk")
-    for sid in np.unique(c.sequence_id[sel]):
-        idx = np.flatnonzero(sel & (c.sequence_id == sid))
-        idx = idx[np.argsort(c.frame[idx])]
-        for run in np.split(idx, np.flatnonzero(np.diff(c.frame[idx]) != 1) + 1):
-            xy = c.transl[run, :2].astype(np.float64)
-            if len(xy) > 1 and np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() >= min_len_m:
-                out.append(xy)
-    return out
-
-
-def table2(rooms: list[tuple[str, object, list[np.ndarray]]], samples: int, pairs: int,
-           methods: list[tuple[str, str, float, str]]) -> list[str]:
-    """Table 2 rows; `methods`: (label, planning method, λ, Neural Mapper checkpoint folder)."""
-    stats: dict[str, dict[str, list]] = {}
-    human: dict[str, list] = {"d": [], "turn": [], "clear": [], "ratio": []}
-    for name, pre, humans in rooms:
-        floor = pre.floor
-        if humans:
-            ends = [(h[0], h[-1], h) for h in humans[:pairs]]
-        else:
-            cells = query_pairs(floor.walkable, pairs, 1, min_cells=50)
-            ends = [(floor.center_of(np.array(a)), floor.center_of(np.array(b)), None) for a, b in cells]
-        planners = {(lam, ck): Planner(pre, DEFAULT_PLAN.replace(lam=lam, checkpoint_dir=ck))
-                    for _, _, lam, ck in methods}
-        for a, b, h in ends:
-            ref = planners[methods[0][2], methods[0][3]].plan(a, b, 1, 0, "standard")[0]
-            ref_f = at_fractions(ref.xy)
-            if h is not None:
-                t, c = naturalness(h, floor)
-                human["d"].append(np.linalg.norm(at_fractions(h) - ref_f, axis=1))
-                human["turn"].append(t), human["clear"].append(c)
-                human["ratio"].append(np.linalg.norm(np.diff(h, axis=0), axis=1).sum() / ref.length_m)
-            for label, method, lam, ck in methods:
-                st = stats.setdefault(label, {"std": [], "turn": [], "clear": [], "ratio": [], "human": [],
-                                              "distinct": []})
-                paths = planners[lam, ck].plan(a, b, samples, 0, method)
-                d = np.stack([np.linalg.norm(at_fractions(p.xy) - ref_f, axis=1) for p in paths])  # (S, 5)
-                st["std"].append(d.std(0))
-                nat = [naturalness(p.xy, floor) for p in paths]
-                st["turn"].append(np.mean([n[0] for n in nat])), st["clear"].append(np.mean([n[1] for n in nat]))
-                st["ratio"].append(np.mean([p.length_m / ref.length_m for p in paths]))
-                st["distinct"].append(len({p.cells.tobytes() for p in paths}))
-                if h is not None:
-                    st["human"].append(np.mean([mean_dist_to(p.xy, h) for p in paths]))
-    rows = ["| method | STD@1/6 | STD@1/3 | STD@1/2 | STD@2/3 | STD@5/6 | distinct / " + str(samples) +
-            " | turning (°/m) | clearance (m) | length / standard | dist. to human path (m) |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for label, st in stats.items():
-        s = np.mean(st["std"], 0)
-        hd = f"{np.mean(st['human']):.3f}" if st["human"] else "–"
-        rows.append(f"| {label} | " + " | ".join(f"{v:.3f}" for v in s) +
-                    f" | {np.mean(st['distinct']):.1f} | {np.mean(st['turn']):.1f} | {np.mean(st['clear']):.3f} | "
-                    f"{np.mean(st['ratio']):.3f} | {hd} |")
-    if human["d"]:
-        d = np.mean(human["d"], 0)
-        rows.append("| corpus human-like paths (mean distance, one per pair) | " + " | ".join(f"({v:.3f})" for v in d) +
-                    f" | – | {np.mean(human['turn']):.1f} | {np.mean(human['clear']):.3f} | "
-                    f"{np.mean(human['ratio']):.3f} | 0 |")
-    return rows
+# --- Table 2 (the library's measurement, with extra rows) ------------------------------------------
+def table2_rows(specs: list[RoomSpec], settings: EvalSettings, methods: list[PathMethod],
+                cache: str | None) -> list[str]:
+    """Table 2 over `specs` through `scenemotion.evaluation.paths_table`, with `methods` as its rows."""
+    models = load_eval_models(settings)
+    parts = [path_table_room(load_room(spec, models, settings.pipeline, cache), settings, methods) for spec in specs]
+    return table2_markdown(paths_table.pool(parts), settings.to_dict())
 
 
 def mapper_table(corpus_dir: Path, cache: str | None, checkpoints: list[tuple[str, str]]) -> list[str]:
@@ -417,7 +320,10 @@ def main() -> int:
     ap.add_argument("--checkpoint", default=DEFAULT_PLAN.checkpoint_dir, help="Neural Mapper checkpoint folder")
     ap.add_argument("--compare-checkpoint", action="append", default=[],
                     help="another Neural Mapper checkpoint folder (repeatable): its rows are added to Table 2")
+    ap.add_argument("--quick", action="store_true", help="smoke run: few queries and the --quick Table 2 counts")
     args = ap.parse_args()
+    if args.quick:
+        args.queries, args.peer_queries, args.rounds = 4, 2, 1
     torch.set_num_threads(args.threads)
     parts = set(args.parts.split(","))
     repo = Path(__file__).resolve().parents[1]
@@ -435,28 +341,25 @@ def main() -> int:
         return 0
 
     if args.corpus is not None:
-        from scenemotion.datasets.corpus.store import read_manifest
-
-        test = [r["room_id"] for r in read_manifest(args.corpus)["rooms"] if r["split"] == "test"]
-        rooms = [(r, preprocess_scene(args.corpus / "rooms" / f"{r}.ply", DEFAULT_PREPROCESS, cache_root=args.cache),
-                  human_paths(args.corpus, r)) for r in test]
-        where = f"corpus test rooms {', '.join(test)}"
+        specs = corpus_rooms(args.corpus)
+        where = f"corpus test rooms {', '.join(r.room_id for r in specs)}"
     else:
-        rooms = [(n, pre, []) for n, pre in pre_rooms.items()]
+        specs = [RoomSpec(p.stem, str(p), split="folder") for p in sample_rooms]
         where = "sample rooms"
-    lam, ck = DEFAULT_PLAN.lam, args.checkpoint
-    methods = [("standard A*", "standard", lam, ck), (f"random noise (λ = {lam:g})", "random", lam, ck),
-               (f"shared noise (λ = {lam:g})", "shared", lam, ck),
-               (f"Neural Mapper (λ = {lam:g})", "neural", lam, ck), ("random noise (λ = 1)", "random", 1.0, ck),
-               ("Neural Mapper (λ = 1)", "neural", 1.0, ck)]
-    checkpoints = [(ck, ck)]
+    base = EvalSettings.quick() if args.quick else EvalSettings(path_pairs=args.pairs, paths_per_pair=args.samples)
+    pipeline = base.pipeline
+    settings = base.replace(tables=("paths",), pipeline=pipeline.replace(
+        plan=pipeline.plan.replace(checkpoint_dir=args.checkpoint)))
+    lam = settings.pipeline.plan.lam
+    methods = default_methods(settings) + [PathMethod("Random noise (λ = 1)", "random", 1.0),
+                                           PathMethod("Neural Mapper (λ = 1)", "neural", 1.0)]
+    checkpoints = [(args.checkpoint, args.checkpoint)]
     for other in args.compare_checkpoint:
-        methods += [(f"Neural Mapper, {other} (λ = {lam:g})", "neural", lam, other),
-                    (f"Neural Mapper, {other} (λ = 1)", "neural", 1.0, other)]
+        methods += [PathMethod(f"Neural Mapper, {other} (λ = {lam:g})", "neural", None, other),
+                    PathMethod(f"Neural Mapper, {other} (λ = 1)", "neural", 1.0, other)]
         checkpoints.append((other, other))
-    print(f"\n## Table 2 ({where}; {args.pairs} pairs per room, {args.samples} samples per method; metres; "
-          f"Neural Mapper from {ck})\n")
-    print("\n".join(table2(rooms, args.samples, args.pairs, methods)))
+    print(f"\n## Table 2 ({where}; Neural Mapper from {args.checkpoint})\n")
+    print("\n".join(table2_rows(specs, settings, methods, args.cache)))
     if args.corpus is not None:
         print("\n## Neural Mapper on the corpus test clips (prior latents)\n")
         print("\n".join(mapper_table(args.corpus, args.cache, checkpoints)))

@@ -1,7 +1,8 @@
 """The `scenemotion` command line: thin wrappers over the library, one line per error, exit code 2.
 
-Commands: `populate` (the whole pipeline), `preprocess` (scene → cached SDF, maps, BPS), `make-room`
-(procedural furnished room), `corpus build` (training corpus), `anchors` (stage 1), `plan` (stage 2).
+Commands: `populate` (the whole pipeline), `collection` (many rooms on Dask, through Prefect), `preprocess` (scene → cached SDF, maps, BPS), `make-room`
+(procedural furnished room), `corpus build` (training corpus), `anchors` (stage 1), `plan` (stage 2),
+`evaluate` (the paper's tables on rooms unseen in training).
 """
 
 from __future__ import annotations
@@ -277,6 +278,86 @@ def populate_command(
                       f"non-collision {m['non_collision']:.4f}, foot skate {m['foot_skate_mps']:.3f} m/s  → {r.folder}")
     console.print(f"report     {out / 'report.json'}\nframes     {out / 'frames'}")
     console.print(f"time       {result.report['timings_s']['total']:.1f} s")
+
+
+@app.command("evaluate")
+@_user_errors
+def evaluate_command(
+    rooms: str = typer.Option("test", "--rooms", help="test (the corpus' test split, rooms unseen in training) "
+                              "or a folder of scene meshes (no human reference: FD and reference rows skipped)."),
+    corpus: Path = typer.Option(Path("corpus"), "--corpus", help="Corpus folder (see `make corpus`)."),
+    samples: int = typer.Option(None, "--samples", help="Samples per condition in every table: anchors per action, "
+                                "paths per start/goal pair, motions per anchor pair (default 100 / 50 / 10)."),
+    out: Path = typer.Option(Path("eval"), "--out", help="Output folder: results.json, RESULTS.md, plots/, rooms/."),
+    quick: bool = typer.Option(False, "--quick", help="Smoke run (CI): a few samples per table; numbers not firm."),
+    cache: str = typer.Option(None, "--cache", help="Scene cache root (default $SCENEMOTION_CACHE)."),
+    checkpoints: Path = typer.Option(None, "--checkpoints", help="Folder of all checkpoints (default data/checkpoints)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
+) -> None:
+    """The paper's evaluation (Tables 1-3, the supplement's physical table, semantic correctness, time per stage)."""
+    import shlex
+    import time
+
+    from scenemotion.evaluation import DEFAULT_EVAL, EvalSettings, resolve_rooms, run_evaluation
+
+    settings = (EvalSettings.quick() if quick else DEFAULT_EVAL).replace(seed=seed)
+    if samples is not None:
+        settings = settings.with_samples(samples)
+    if checkpoints:
+        settings = settings.with_checkpoints(str(checkpoints))
+    specs = resolve_rooms(rooms, corpus)
+    t0 = time.perf_counter()
+
+    def say(msg: str) -> None:
+        console.print(f"[dim]{time.perf_counter() - t0:6.1f} s[/]  {msg}")
+
+    flags = ["--rooms", rooms, "--corpus", str(corpus), "--out", str(out), "--seed", str(seed)] + \
+        (["--samples", str(samples)] if samples is not None else []) + (["--quick"] if quick else []) + \
+        (["--checkpoints", str(checkpoints)] if checkpoints else [])
+    command = "scenemotion evaluate " + " ".join(shlex.quote(a) for a in flags)
+    results = run_evaluation(specs, settings, out, cache_root=cache or default_cache_dir(), command=command,
+                             on_progress=say)
+    console.print(f"results    {out / 'results.json'}\n           {out / 'RESULTS.md'}\nplots      {out / 'plots'}")
+    console.print(f"time       {results['total_wall_s']:.1f} s")
+
+
+@app.command("collection")
+@_user_errors
+def collection_command(
+    scenes: List[str] = typer.Argument(..., help="Scene meshes, folders (PROX, Matterport, corpus layouts), glob "
+                                       "patterns or manifest files (.txt / .json); local paths or fsspec URIs."),
+    actions: List[str] = typer.Option(["sit,lie,stand"], "--actions", help="A comma-separated action sequence; "
+                                      "repeat the flag for several sequences per room."),
+    samples: int = typer.Option(1, "--samples", help="Independent samples K (people) per sequence."),
+    seed: int = typer.Option(0, "--seed", help="Seed of every random choice (each room as `populate --seed`)."),
+    workers: int = typer.Option(2, "--workers", help="Dask worker processes of the local cluster."),
+    dask_address: str = typer.Option(None, "--dask-address", help="Scheduler of an existing Dask cluster "
+                                     "(tcp://host:8786) instead of a local one."),
+    out: Path = typer.Option(Path("out"), "--out", help="Output folder (as populate's, one folder per room)."),
+    cache: str = typer.Option(None, "--cache", help="Scene cache and stage results: a folder or fsspec URI every "
+                              "worker reaches (default $SCENEMOTION_CACHE)."),
+    checkpoints: Path = typer.Option(None, "--checkpoints", help="Folder of all checkpoints (default data/checkpoints)."),
+    up: str = typer.Option("z", "--up", help="Up axis of the input files: z or y."),
+    no_optimize: bool = typer.Option(False, "--no-optimize", help="Skip the motion optimisation."),
+    no_preview: bool = typer.Option(False, "--no-preview", help="Skip preview.png."),
+    no_glb: bool = typer.Option(False, "--no-glb", help="Skip motion.glb."),
+    keep_server: bool = typer.Option(False, "--keep-server", help="Leave a Prefect server this command started "
+                                     "running (its UI stays up; the next run reuses it)."),
+) -> None:
+    """Populate many rooms on Dask workers, one room per unit of work, cached and resumable (Prefect)."""
+    from flows.collection import run_collection
+
+    overrides = {"optimize": not no_optimize, "preview": not no_preview, "glb": not no_glb}
+    state, summary = run_collection(scenes, actions, samples, seed, str(out), cache or default_cache_dir(), workers,
+                                    dask_address, overrides, str(checkpoints) if checkpoints else None, _up_axis(up),
+                                    keep_server, on_server=lambda s: console.print(f"Prefect UI {s.ui}"))
+    for stage, n in summary.get("stages", {}).items():
+        console.print(f"{stage:<13} {n['computed']} computed, {n['cached']} cached")
+    for scene_id, error in summary.get("failures", {}).items():
+        err_console.print(f"[bold red]failed:[/] {scene_id}: {error}")
+    console.print(f"report     {out / 'report.json'}\nsummary    {out / 'collection.json'}\n{state.message}")
+    if not state.is_completed():
+        raise typer.Exit(1)
 
 
 def _floats(value: str, flag: str, n: int) -> list[float]:

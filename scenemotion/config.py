@@ -356,6 +356,28 @@ class PopulateConfig(_Config):
 DEFAULT_POPULATE = PopulateConfig()
 
 
+def with_overrides(config: _Config, overrides: dict[str, Any] | None, where: str = "config") -> Any:
+    """`config` with fields replaced from a JSON-like dict; nested configs take nested dicts,
+    e.g. `{"optim": {"iterations": 10}, "glb": False}`. An unknown field raises ConfigError naming it."""
+    if not overrides:
+        return config
+    known = {f.name: f for f in dataclasses.fields(config)}
+    changes: dict[str, Any] = {}
+    for name, value in overrides.items():
+        if name not in known:
+            raise ConfigError(f"{where}.{name}: no such setting of {type(config).__name__}; "
+                              f"known: {', '.join(sorted(known))}")
+        current = getattr(config, name)
+        if isinstance(current, _Config):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{where}.{name}: give a mapping of {type(current).__name__} settings")
+            value = with_overrides(current, value, f"{where}.{name}")
+        elif isinstance(current, tuple) and isinstance(value, list):
+            value = tuple(value)
+        changes[name] = value
+    return dataclasses.replace(config, **changes)
+
+
 @dataclass(frozen=True)
 class CompletionTrainConfig(_Config):
     """Training of the stage-3 networks (Path Refiner + Motion Synthesizer) end to end on corpus clips.

@@ -2,12 +2,25 @@
 
 from __future__ import annotations
 
+import atexit
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
-import numpy as np
-import pytest
-import torch
-import trimesh
+# Prefect reads its home when it is imported: isolate every test session's Prefect state (database,
+# results, the server this suite starts) before any test module imports it, and ignore a developer's API.
+_STATE = Path(tempfile.mkdtemp(prefix="scenemotion-test-state-"))
+os.environ["SCENEMOTION_STATE"] = str(_STATE)
+os.environ["PREFECT_HOME"] = str(_STATE / "prefect")
+os.environ["PREFECT_SERVER_ANALYTICS_ENABLED"] = "false"
+os.environ.pop("PREFECT_API_URL", None)
+atexit.register(shutil.rmtree, _STATE, ignore_errors=True)
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+import trimesh  # noqa: E402
 
 torch.set_num_threads(2)
 

@@ -16,11 +16,11 @@ from scenemotion.config import PreprocessConfig
 from scenemotion.geometry.preprocess import preprocess_scene
 from scenemotion.geometry.sdf_torch import TorchSDF
 from scenemotion.metrics import (MetricInputError, anchor_diversity, anchor_features, apd, body_scene_scores,
-                                 body_sdf_values, cluster_entropy, contact, fd, features_from_anchors,
-                                 feet_from_vertices, foot_skating, frechet_distance, gaussian_fit, kmeans,
-                                 length_ratio, max_frame_jump_m, mean_clearance, mean_distance_to_centre,
-                                 naturalness, non_collision, path_diversity, placement_features,
-                                 points_at_fractions, resample_by_arclength, sdf_clearance,
+                                 body_sdf_values, cluster_entropy, contact, contact_per_frame, fd,
+                                 features_from_anchors, feet_from_vertices, foot_skating, frechet_distance,
+                                 gaussian_fit, kmeans, length_ratio, max_frame_jump_m, mean_clearance,
+                                 mean_distance_to_centre, naturalness, non_collision, path_diversity,
+                                 placement_features, points_at_fractions, resample_by_arclength, sdf_clearance,
                                  turning_deg_per_m)
 
 
@@ -132,6 +132,27 @@ def test_frechet_distance_of_diagonal_gaussians_is_the_closed_form():
     v1, v2 = np.array([1.0, 4.0, 0.25]), np.array([9.0, 1.0, 0.25])
     expected = ((mu1 - mu2) ** 2).sum() + ((np.sqrt(v1) - np.sqrt(v2)) ** 2).sum()
     assert frechet_distance(mu1, np.diag(v1), mu2, np.diag(v2)) == pytest.approx(expected)
+
+
+def test_frechet_distance_of_rotated_gaussians_with_commuting_covariances():
+    c, s = math.cos(0.7), math.sin(0.7)
+    rot = np.array([[c, -s], [s, c]])  # the same principal axes: the root of the product is R diag(√ab) Rᵀ
+    a, b = np.array([4.0, 1.0]), np.array([1.0, 9.0])
+    mu1, mu2 = np.array([1.0, 2.0]), np.array([-2.0, 6.0])
+    expected = 9 + 16 + ((np.sqrt(a) - np.sqrt(b)) ** 2).sum()  # |Δμ|² = 3² + 4²; (2-1)² + (1-3)² = 5
+    assert expected == pytest.approx(30.0)
+    got = frechet_distance(mu1, rot @ np.diag(a) @ rot.T, mu2, rot @ np.diag(b) @ rot.T)
+    assert got == pytest.approx(expected)
+
+
+def test_frechet_distance_of_two_non_commuting_2d_gaussians():
+    # tr √(Σ1 Σ2) of 2 × 2 matrices = √(tr(Σ1 Σ2) + 2 √(det Σ1 det Σ2)): Σ1 Σ2 = [[2, 4], [1, 8]], trace 10,
+    # det Σ1 = 3, det Σ2 = 4, so FD = 4 + 5 − 2 √(10 + 2 √12) = 9 − 2 √16.9282 = 0.771220...
+    s1, s2 = np.array([[2.0, 1.0], [1.0, 2.0]]), np.array([[1.0, 0.0], [0.0, 4.0]])
+    expected = 4 + 5 - 2 * math.sqrt(10 + 2 * math.sqrt(12))
+    assert expected == pytest.approx(0.771220, abs=1e-6)
+    assert frechet_distance(np.zeros(2), s1, np.zeros(2), s2) == pytest.approx(expected)
+    assert frechet_distance(np.zeros(2), s1, np.ones(2), s2) == pytest.approx(expected + 2)
 
 
 def test_frechet_distance_of_identical_gaussians_is_zero_even_when_singular():
@@ -260,6 +281,26 @@ def test_body_standing_vs_sunk_into_the_floor(box_room):
         assert scores["non_collision"] == pytest.approx(1.0 - below.mean())
         assert scores["contact"] == pytest.approx(1 / 3)  # only the sunk frame has a vertex inside
         assert scores["contact_within_m"] == pytest.approx(2 / 3)  # standing and sunk touch; floating does not
+
+
+def test_body_pushed_into_a_wall_at_a_known_depth(box_room):
+    """The box room's wall is the closed box x in [-0.1, 0]: push the standing body into it by `depth` along -x."""
+    body = load_body("anny", "lowres")
+    rest = body.rest_vertices
+    depth = 0.04
+    shift = -rest[:, 0].min() - depth  # the body's back-most x ends `depth` inside the wall (x < 0)
+    pose, orient, transl = body.rest_inputs(2)
+    transl = transl + torch.tensor([[shift, 1.5, 0.01 - rest[:, 2].min()], [shift + 1.0, 1.5, 0.01 - rest[:, 2].min()]])
+    with torch.no_grad():
+        x = body(pose, orient, transl).vertices[..., 0].numpy()
+    inside = (x < 0).mean(1)  # independent of the SDF: the share of vertices past the wall's face
+    assert 0 < inside[0] < 0.2 and inside[1] == 0
+    d = body_sdf_values(body, box_room.sdf, pose, orient, transl)
+    assert d[0].min() == pytest.approx(-depth, abs=2e-3) and d[1].min() > 0
+    assert non_collision(d) == pytest.approx(1 - inside.mean(), abs=2e-3)
+    assert contact(d) == pytest.approx(0.5)  # only the pushed-in frame has a vertex inside
+    assert contact(d, 0.02) == pytest.approx(1.0)  # the free frame stands 1 cm above the floor: within 2 cm
+    assert contact_per_frame(d, 0.005)[1] == 0.0  # ... but not within 5 mm
 
 
 def test_bad_inputs_raise_metric_errors():

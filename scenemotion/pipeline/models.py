@@ -2,15 +2,28 @@
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
+from pathlib import Path
 
-from scenemotion.anchors.checkpoints import AnchorModels, load_models
+from scenemotion.anchors.checkpoints import POSE_MODEL, REFINER_MODEL, TRAIN_HINT, AnchorModels, load_models
 from scenemotion.body import body_from_config
 from scenemotion.body.base import BodyModel
-from scenemotion.completion.checkpoints import load_completion
+from scenemotion.completion.checkpoints import checkpoint_path, load_completion
 from scenemotion.completion.model import MotionCompletion
 from scenemotion.config import DEFAULT_POPULATE, PopulateConfig
+from scenemotion.digest import sha256_file, sha256_json
+from scenemotion.errors import CheckpointError
+from scenemotion.io.checkpoints import resolve_checkpoint_dir
+from scenemotion.planning.mapper import MODEL as MAPPER_MODEL
 from scenemotion.planning.mapper import NeuralMapper, load_mapper
+
+#: which checkpoints each stage reads: their sha256s enter that stage's cache key
+STAGE_CHECKPOINTS: dict[str, tuple[str, ...]] = {
+    "anchors": (POSE_MODEL, REFINER_MODEL),
+    "planning": (MAPPER_MODEL,),
+    "completion": ("completion", POSE_MODEL),  # intermediate walk anchors come from the pose CVAE
+}
 
 
 @dataclass
@@ -39,3 +52,50 @@ def load_pipeline_models(config: PopulateConfig = DEFAULT_POPULATE) -> PipelineM
         completion, sha = load_completion(config.completion.checkpoint_dir)
         digests["completion"] = sha
     return PipelineModels(body=body, anchors=anchors, mapper=mapper, completion=completion, digests=digests)
+
+
+def checkpoint_files(config: PopulateConfig = DEFAULT_POPULATE) -> dict[str, Path]:
+    """model name → checkpoint file of every network `config` uses (the same set `load_pipeline_models` loads)."""
+    anchors_dir = resolve_checkpoint_dir(config.anchors.checkpoint_dir)
+    files = {POSE_MODEL: anchors_dir / f"{POSE_MODEL}.pt"}
+    if config.anchors.refiner:
+        files[REFINER_MODEL] = anchors_dir / f"{REFINER_MODEL}.pt"
+    if config.plan_method == "neural":
+        files[MAPPER_MODEL] = resolve_checkpoint_dir(config.plan.checkpoint_dir) / f"{MAPPER_MODEL}.pt"
+    if config.completion_method != "linear":
+        files["completion"] = checkpoint_path(config.completion.checkpoint_dir)
+    return files
+
+
+def checkpoint_digests(config: PopulateConfig = DEFAULT_POPULATE) -> dict[str, str]:
+    """model name → sha256 of its checkpoint file, without loading it (equal to `PipelineModels.digests`)."""
+    digests = {}
+    for name, path in checkpoint_files(config).items():
+        if not path.is_file():
+            raise CheckpointError(path, "checkpoint not found", TRAIN_HINT if name in (POSE_MODEL, REFINER_MODEL)
+                                  else "train it with `make train` (see README)")
+        digests[name] = sha256_file(path)
+    return digests
+
+
+_CACHE: dict[str, PipelineModels] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def cached_pipeline_models(config: PopulateConfig, digests: dict[str, str]) -> PipelineModels:
+    """`load_pipeline_models(config)`, loaded once per process for the same checkpoint contents and body.
+
+    Workers run many stage tasks; loading the networks for each would cost more than some stages. The
+    key is the checkpoints' sha256s (a replaced file loads anew) and the body config; the last 2 kept."""
+    key = sha256_json({"digests": digests, "body": config.body.digest(), "refiner": config.anchors.refiner})
+    with _CACHE_LOCK:
+        hit = _CACHE.get(key)
+        if hit is None:
+            hit = load_pipeline_models(config)
+            if hit.digests != {k: v for k, v in digests.items() if k in hit.digests}:
+                raise CheckpointError(Path(config.anchors.checkpoint_dir),
+                                      "checkpoints changed while they were being loaded", "run the flow again")
+            while len(_CACHE) >= 2:
+                _CACHE.pop(next(iter(_CACHE)))
+            _CACHE[key] = hit
+        return hit

@@ -102,27 +102,18 @@ class PopulateResult:
     scene: PreprocessedScene | None = field(default=None, repr=False)
 
 
-def _sample(pre: PreprocessedScene, actions: tuple[str, ...], k: int, seed: int, config: PopulateConfig,
-            models: PipelineModels, planner: Planner, surface: SceneSurface | None, sdf: TorchSDF, scene_name: str,
-            on_stage: StageCallback | None) -> SampleResult:
-    timings: dict[str, float] = {}
+def stage_seed(sample_seed_: int, stage: str) -> int:
+    """The seed of one stage ("anchors", "planning", "completion") of the sample whose seed is `sample_seed_`."""
+    return derive_seed(sample_seed_, stage)
 
-    def stage(name: str) -> None:
-        timings[name] = time.perf_counter()
-        if on_stage:
-            on_stage(name, k)
 
-    stage("anchors")
-    anchors = run_anchors(pre, actions, derive_seed(seed, "anchors"), config, models, scene_name)
-    stage("planning")
-    paths = run_planning(planner, anchors, derive_seed(seed, "planning"), config)
-    stage("completion")
-    completed = run_completion(pre, anchors, paths, derive_seed(seed, "completion"), config, models, surface)
-    stage("optimisation")
-    final = run_optimisation(pre, completed, config, models, sdf)
-    stage("body")
+def finish_sample(pre: PreprocessedScene, k: int, seed: int, anchors: Anchors, paths: list[PlannedPath],
+                  completed: CompletedMotion, final: FinalMotion, config: PopulateConfig, models: PipelineModels,
+                  stage_s: dict[str, float]) -> SampleResult:
+    """The posed body and quality metrics of sample `k` whose stages have run; `stage_s` holds their timings."""
+    t0 = time.perf_counter()
     joints, vertices = posed_body(models.body, final.pose, final.global_orient, final.transl)
-    stage("metrics")
+    t1 = time.perf_counter()
     stance = detect_stance(models.body, pre.floor, completed.pose, completed.global_orient, completed.transl,
                            completed.fps, config.optim).numpy()
     metrics = motion_quality(pre, models.body, final.transl, final.global_orient, final.pose, vertices,
@@ -134,11 +125,33 @@ def _sample(pre: PreprocessedScene, actions: tuple[str, ...], k: int, seed: int,
             completed.anchor_frames, anchors.transl[0], completed.fps, stance)
     metrics.update(frames=completed.n_frames, duration_s=round(completed.n_frames / completed.fps, 3),
                    pieces=completed.pieces, path_length_m=round(float(sum(p.length_m for p in paths)), 4))
-    timings["end"] = time.perf_counter()
+    timings = {**stage_s, "body": round(t1 - t0, 4), "metrics": round(time.perf_counter() - t1, 4)}
+    return SampleResult(index=k, seed=seed, anchors=anchors, paths=paths, completed=completed, final=final,
+                        joints=joints, vertices=vertices, metrics=metrics, timings_s=timings)
+
+
+def _sample(pre: PreprocessedScene, actions: tuple[str, ...], k: int, seed: int, config: PopulateConfig,
+            models: PipelineModels, planner: Planner, surface: SceneSurface | None, sdf: TorchSDF, scene_name: str,
+            on_stage: StageCallback | None) -> SampleResult:
+    timings: dict[str, float] = {}
+
+    def stage(name: str) -> None:
+        timings[name] = time.perf_counter()
+        if on_stage:
+            on_stage(name, k)
+
+    stage("anchors")
+    anchors = run_anchors(pre, actions, stage_seed(seed, "anchors"), config, models, scene_name)
+    stage("planning")
+    paths = run_planning(planner, anchors, stage_seed(seed, "planning"), config)
+    stage("completion")
+    completed = run_completion(pre, anchors, paths, stage_seed(seed, "completion"), config, models, surface)
+    stage("optimisation")
+    final = run_optimisation(pre, completed, config, models, sdf)
+    stage("body")
     names = list(timings)
     stage_s = {n: round(timings[b] - timings[n], 4) for n, b in zip(names[:-1], names[1:])}
-    return SampleResult(index=k, seed=seed, anchors=anchors, paths=paths, completed=completed, final=final,
-                        joints=joints, vertices=vertices, metrics=metrics, timings_s=stage_s)
+    return finish_sample(pre, k, seed, anchors, paths, completed, final, config, models, stage_s)
 
 
 def _writers(result: SampleResult, pre: PreprocessedScene, config: PopulateConfig, models: PipelineModels,
@@ -162,6 +175,53 @@ def _writers(result: SampleResult, pre: PreprocessedScene, config: PopulateConfi
     return writers
 
 
+def write_outputs(out_dir: Path, scene: Path, scene_id: str, seq_id: str, actions: Sequence[str], seed: int,
+                  samples: list[SampleResult], pre: PreprocessedScene, config: PopulateConfig,
+                  models: PipelineModels) -> list[SampleResult]:
+    """Every sample folder and the frame table of one sequence; returns the samples with their folders."""
+    mesh = None
+    if config.glb:
+        sc = load_scene(scene, config.preprocess.up)
+        mesh = trimesh.Trimesh(sc.vertices, sc.faces, process=False)
+    folder = sequence_folder(out_dir, scene_id, seq_id)
+    written = []
+    for r in samples:
+        title = f"{scene_id}: {', '.join(actions)} (sample {r.index}, seed {seed})"
+        f = write_sample_folder(folder / f"sample_{r.index}", _writers(r, pre, config, models, mesh, title))
+        written.append(SampleResult(**{**r.__dict__, "folder": f}))
+    write_frames(out_dir, scene_id, seq_id, [{"sample": r.index, "transl": r.final.transl,
+                                              "global_orient": r.final.global_orient, "pose": r.final.pose,
+                                              "joints": r.joints, "frame_actions": r.completed.frame_actions}
+                                             for r in written],
+                 {"fps": config.completion.fps, "body_model": f"{models.body.name}/{models.body.topology}",
+                  "joint_names": list(models.body.joint_names), "scene_id": scene_id, "actions": list(actions)})
+    return written
+
+
+def report_entry(base: dict[str, Any], digests: dict[str, Any], timings: dict[str, float], cache_hit: bool,
+                 samples: Sequence[SampleResult], out_dir: Path | None) -> dict[str, Any]:
+    """This sequence's entry of report.json (status ok): digests, timings and every sample's metrics."""
+    return {**base, "status": "ok", "error": None, "digests": digests,
+            "timings_s": {k: round(v, 4) for k, v in timings.items()},
+            "preprocess_cache_hit": cache_hit,
+            "samples": [{"sample": r.index, "seed": r.seed, "digests": digests, "metrics": r.metrics,
+                         "timings_s": r.timings_s,
+                         "folder": str(r.folder.relative_to(out_dir)) if (r.folder and out_dir) else None}
+                        for r in samples]}
+
+
+def failed_entry(base: dict[str, Any], exc: BaseException) -> dict[str, Any]:
+    """This sequence's entry of report.json when a stage raised `exc`."""
+    return {**base, "status": "failed", "error": f"{type(exc).__name__}: {exc}", "samples": []}
+
+
+def sequence_base(scene: str | Path, actions: Sequence[str], seed: int, n_samples: int,
+                  config: PopulateConfig) -> dict[str, Any]:
+    """The fields every report entry of a sequence starts with."""
+    return {"scene": str(scene), "actions": list(actions), "seed": int(seed), "samples_requested": int(n_samples),
+            "config_digest": config.digest()}
+
+
 def populate(scene: str | Path, actions: Sequence[str], n_samples: int = 1, seed: int = 0,
              config: PopulateConfig = DEFAULT_POPULATE, *, out: str | Path | None = None,
              cache_root: str | None = None, models: PipelineModels | None = None,
@@ -182,8 +242,7 @@ def populate(scene: str | Path, actions: Sequence[str], n_samples: int = 1, seed
     out_dir = Path(out) if out is not None else None
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
-    base = {"scene": str(scene), "actions": list(actions), "seed": int(seed), "samples_requested": int(n_samples),
-            "config_digest": config.digest()}
+    base = sequence_base(scene, actions, seed, n_samples, config)
     try:
         if models is None:
             models = load_pipeline_models(config)
@@ -201,37 +260,14 @@ def populate(scene: str | Path, actions: Sequence[str], n_samples: int = 1, seed
                                str(scene), on_stage) for k in range(n_samples)]
         if out_dir is not None:
             t2 = time.perf_counter()
-            mesh = None
-            if config.glb:
-                sc = load_scene(scene, config.preprocess.up)
-                mesh = trimesh.Trimesh(sc.vertices, sc.faces, process=False)
-            folder = sequence_folder(out_dir, sid, qid)
-            written = []
-            for r in samples:
-                title = f"{sid}: {', '.join(actions)} (sample {r.index}, seed {seed})"
-                f = write_sample_folder(folder / f"sample_{r.index}", _writers(r, pre, config, models, mesh, title))
-                written.append(SampleResult(**{**r.__dict__, "folder": f}))
-            samples = written
-            write_frames(out_dir, sid, qid, [{"sample": r.index, "transl": r.final.transl,
-                                              "global_orient": r.final.global_orient, "pose": r.final.pose,
-                                              "joints": r.joints, "frame_actions": r.completed.frame_actions}
-                                             for r in samples],
-                         {"fps": config.completion.fps, "body_model": f"{models.body.name}/{models.body.topology}",
-                          "joint_names": list(models.body.joint_names), "scene_id": sid, "actions": list(actions)})
+            samples = write_outputs(out_dir, scene, sid, qid, actions, seed, samples, pre, config, models)
             timings["export"] = time.perf_counter() - t2
     except ScenemotionError as exc:
         if out_dir is not None:
-            write_sequence_report(out_dir, sid, qid, {**base, "status": "failed",
-                                                      "error": f"{type(exc).__name__}: {exc}", "samples": []})
+            write_sequence_report(out_dir, sid, qid, failed_entry(base, exc))
         raise
     timings["total"] = time.perf_counter() - t0
-    entry = {**base, "status": "ok", "error": None, "digests": digests,
-             "timings_s": {k: round(v, 4) for k, v in timings.items()},
-             "preprocess_cache_hit": bool(pre.cache_hit),
-             "samples": [{"sample": r.index, "seed": r.seed, "digests": digests, "metrics": r.metrics,
-                          "timings_s": r.timings_s,
-                          "folder": str(r.folder.relative_to(out_dir)) if (r.folder and out_dir) else None}
-                         for r in samples]}
+    entry = report_entry(base, digests, timings, bool(pre.cache_hit), samples, out_dir)
     if out_dir is not None:
         write_sequence_report(out_dir, sid, qid, entry)
     return PopulateResult(scene_id=sid, sequence_id=qid, actions=actions, seed=int(seed), samples=samples,

@@ -1,0 +1,173 @@
+"""Where flows run: the Prefect API (an existing one, or a local `prefect server` started on demand) and
+the Dask task runner (a LocalCluster, or an existing scheduler).
+
+Dask worker processes cannot use Prefect's ephemeral in-process API — each would try to start its own
+and time out — so a run on Dask needs a real server. `api_server()` reuses `$PREFECT_API_URL` when set,
+else a server this project started earlier (recorded in the state folder) when it still answers, else
+starts one on 127.0.0.1 (SQLite under the state folder) and says where its UI is.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from tasks import state_dir
+
+from scenemotion.errors import ScenemotionError
+
+#: environment of every Dask worker process: one BLAS/OpenMP thread each (the cores are the workers')
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
+class OrchestrationError(ScenemotionError):
+    """The Prefect server or the Dask cluster could not be reached or started."""
+
+
+@dataclass
+class ApiServer:
+    """A Prefect API the flow and every worker talk to; `started` when this process started it."""
+
+    url: str
+    started: bool = False
+    pid: int | None = None
+
+    @property
+    def ui(self) -> str:
+        return self.url.removesuffix("/api")
+
+    def stop(self) -> None:
+        """Stop the server if this process started it (a reused or external one keeps running)."""
+        if self.started and self.pid:
+            _drain_prefect_queues()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.pid, signal.SIGTERM)
+            _record_file().unlink(missing_ok=True)
+            self.started = False
+
+
+def _drain_prefect_queues() -> None:
+    """Send the logs and events Prefect still queues for the API before the server goes away."""
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    for service in (APILogWorker, EventsWorker):
+        with contextlib.suppress(Exception):
+            service.drain_all(timeout=5, at_exit=False)
+
+
+def _record_file() -> Path:
+    return state_dir() / "prefect-server.json"
+
+
+def _healthy(url: str, timeout: float = 2.0) -> bool:
+    try:
+        with urllib.request.urlopen(f"{url}/health", timeout=timeout) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def api_server(timeout_s: float = 120.0) -> ApiServer:
+    """A Prefect API URL every worker can reach: `$PREFECT_API_URL`, a server started earlier, or a new one."""
+    if os.environ.get("PREFECT_API_URL"):
+        return ApiServer(os.environ["PREFECT_API_URL"])
+    record = _record_file()
+    record.parent.mkdir(parents=True, exist_ok=True)
+    with open(record.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # two runs starting at once share one server
+        if record.exists():
+            known = json.loads(record.read_text())
+            if _healthy(known["url"]):
+                return ApiServer(known["url"], started=False, pid=known.get("pid"))
+        port = _free_port()
+        url = f"http://127.0.0.1:{port}/api"
+        log = open(state_dir() / "prefect-server.log", "ab")
+        env = {**os.environ, "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "PREFECT_API_URL": ""}
+        proc = subprocess.Popen([sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1",
+                                 "--port", str(port)], stdout=log, stderr=subprocess.STDOUT, env=env,
+                                start_new_session=True)
+        deadline = time.monotonic() + timeout_s
+        while not _healthy(url):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGTERM)
+                raise OrchestrationError(f"the local Prefect server did not start within {timeout_s:.0f} s; see "
+                                         f"{state_dir() / 'prefect-server.log'}, or set PREFECT_API_URL to a "
+                                         "running server")
+            time.sleep(0.5)
+        record.write_text(json.dumps({"url": url, "pid": proc.pid}))
+        return ApiServer(url, started=True, pid=proc.pid)
+
+
+@contextlib.contextmanager
+def prefect_api(server: ApiServer) -> Iterator[ApiServer]:
+    """Point this process (Prefect settings) and the processes it starts (environment) at `server`."""
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    old = os.environ.get("PREFECT_API_URL")
+    os.environ["PREFECT_API_URL"] = server.url
+    try:
+        with temporary_settings(updates={PREFECT_API_URL: server.url}):
+            yield server
+    finally:
+        if old is None:
+            os.environ.pop("PREFECT_API_URL", None)
+        else:
+            os.environ["PREFECT_API_URL"] = old
+
+
+def dask_runner(workers: int | None = None, address: str | None = None,
+                memory_limit: str = "4GiB") -> Any:
+    """A DaskTaskRunner: on the scheduler at `address`, else a LocalCluster of `workers` processes, one
+    thread each (one room at a time per worker). `$SCENEMOTION_DASK_ADDRESS` / `$SCENEMOTION_DASK_WORKERS`
+    are the defaults, so a deployment picks its cluster through its environment."""
+    from prefect_dask import DaskTaskRunner
+
+    address = address or os.environ.get("SCENEMOTION_DASK_ADDRESS") or None
+    if address:
+        return DaskTaskRunner(address=address)
+    n = int(workers or os.environ.get("SCENEMOTION_DASK_WORKERS", "2"))
+    if n < 1:
+        raise OrchestrationError(f"--workers {n}: give at least 1 Dask worker")
+    env = {**WORKER_ENV, **{k: v for k, v in os.environ.items() if k.startswith(("PREFECT_", "SCENEMOTION_"))}}
+    return DaskTaskRunner(cluster_class="distributed.LocalCluster",
+                          cluster_kwargs={"n_workers": n, "threads_per_worker": 1, "processes": True,
+                                          "memory_limit": memory_limit, "env": env,
+                                          # import the library and tasks while the cluster starts, not in
+                                          # the first room of every worker
+                                          "preload": ["flows.room"],
+                                          "dashboard_address": None})
+
+
+def run_on_dask(flow: Any, params: dict[str, Any], workers: int | None = None, address: str | None = None,
+                keep_server: bool = False, on_server: Callable[[ApiServer], None] | None = None) -> Any:
+    """Run `flow(**params)` on a Dask task runner with an API its workers reach; its final state.
+
+    A server this call started is stopped at the end unless `keep_server` (a reused one keeps running)."""
+    server = api_server()
+    if on_server is not None:
+        on_server(server)
+    try:
+        with prefect_api(server):
+            return flow.with_options(task_runner=dask_runner(workers, address))(**params, return_state=True)
+    finally:
+        if not keep_server:
+            server.stop()

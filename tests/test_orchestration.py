@@ -1,0 +1,174 @@
+"""Prefect flows on a real Prefect server and a real Dask LocalCluster (2 worker processes).
+
+A collection of 4 rooms (one broken), its cached rerun, reprocessing after a checkpoint is replaced,
+a dataset version, and `populate_scene` refreshing a stage whose result file was deleted.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from scenemotion.config import DEFAULT_POPULATE, with_overrides
+from scenemotion.datasets.rooms import make_room
+from scenemotion.io.checkpoints import resolve_checkpoint_dir
+from scenemotion.pipeline import populate
+from scenemotion.planning.mapper import load_mapper, save_mapper
+
+from conftest import SAMPLE_SCENES
+
+flows_collection = pytest.importorskip("flows.collection")
+from flows.dataset import generate_dataset  # noqa: E402
+from flows.populate_scene import populate_scene  # noqa: E402
+from flows.reprocess import run_reprocess  # noqa: E402
+from flows.runtime import api_server, prefect_api, run_on_dask  # noqa: E402
+
+ACTIONS = ["sit,stand"]
+OVERRIDES = {"optim": {"iterations": 10}, "preview": False, "glb": False}
+STAGE_NAMES = ("preprocess", "anchors", "planning", "completion", "optimisation", "export")
+
+
+@pytest.fixture(scope="module")
+def server():
+    """A real local Prefect server, started the way `scenemotion collection` starts one."""
+    srv = api_server()
+    with prefect_api(srv):
+        yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def rooms(tmp_path_factory) -> list[Path]:
+    root = tmp_path_factory.mktemp("rooms")
+    for name in ("bedroom_0", "living_0"):
+        for suffix in (".ply", ".labels.json"):
+            shutil.copy(SAMPLE_SCENES / f"{name}{suffix}", root / f"{name}{suffix}")
+    made = make_room("office", 2, root)
+    broken = root / "broken.ply"
+    broken.write_text("ply\nformat ascii 1.0\nelement vertex 3\nend_header\nnot a mesh\n")
+    return [root / "bedroom_0.ply", root / "living_0.ply", made.mesh, broken]
+
+
+@pytest.fixture(scope="module")
+def first(server, rooms, tmp_path_factory):
+    out, cache = tmp_path_factory.mktemp("coll_out"), tmp_path_factory.mktemp("coll_cache")
+    state, summary = flows_collection.run_collection(rooms, ACTIONS, samples=1, seed=3, out=str(out),
+                                                     cache=str(cache), workers=2, config=OVERRIDES, keep_server=True)
+    return state, summary, out, cache
+
+
+def _rerun(rooms, out, cache):
+    return flows_collection.run_collection(rooms, ACTIONS, samples=1, seed=3, out=str(out), cache=str(cache),
+                                           workers=2, config=OVERRIDES, keep_server=True)
+
+
+def test_a_broken_room_is_reported_and_the_others_finish(first, rooms) -> None:
+    state, summary, out, _ = first
+    assert state.is_failed() and "1 of 4 rooms failed" in state.message
+    assert set(summary["failures"]) == {"broken"} and "UnreadableSceneError" in summary["failures"]["broken"]
+    report = json.loads((out / "report.json").read_text())
+    assert report["summary"] == {"scenes": 4, "failed": 1, "samples": 3}
+    assert report["scenes"]["broken"]["status"] == "failed" and "broken.ply" in report["scenes"]["broken"]["error"]
+    for room in rooms[:3]:
+        assert report["scenes"][room.stem]["status"] == "ok"
+        assert (out / room.stem / "sit-stand_seed3" / "sample_0" / "motion.npz").is_file()
+    assert all(n == {"cached": 0, "computed": 3} for n in summary["stages"].values())
+
+
+def test_outputs_match_a_direct_library_run_with_the_same_seed(first, rooms, tmp_path) -> None:
+    _, _, out, cache = first
+    config = with_overrides(DEFAULT_POPULATE, OVERRIDES)
+    for room in rooms[:3]:
+        populate(room, ("sit", "stand"), 1, 3, config, out=tmp_path, cache_root=str(cache))
+        rel = Path(room.stem) / "sit-stand_seed3" / "sample_0" / "motion.npz"
+        assert (out / rel).read_bytes() == (tmp_path / rel).read_bytes(), room.stem
+        frames = Path("frames") / f"scene={room.stem}" / "sit-stand_seed3.parquet"
+        assert pq.read_table(out / frames).equals(pq.read_table(tmp_path / frames))
+
+
+def test_a_rerun_is_all_cache_hits_in_a_small_fraction_of_the_time(first, rooms, server) -> None:
+    _, summary1, out, cache = first
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("motion.npz")}
+    state, summary2 = _rerun(rooms, out, cache)
+    assert state.is_failed() and set(summary2["failures"]) == {"broken"}
+    assert all(n == {"cached": 3, "computed": 0} for n in summary2["stages"].values())
+    assert summary2["seconds"] < 0.3 * summary1["seconds"]
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("motion.npz")} == before  # nothing rewritten
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterId
+
+    with get_client(sync_client=True) as client:
+        runs = client.read_task_runs(flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[summary2["flow_run_id"]])))
+    stage_runs = [r for r in runs if r.name.split("-")[0] in STAGE_NAMES]
+    good = [r for r in stage_runs if r.state.name != "Failed"]
+    assert len(good) == 3 * len(STAGE_NAMES) and all(r.state.name == "Cached" for r in good)
+
+
+def test_replacing_one_checkpoint_recomputes_exactly_the_stages_downstream(first, rooms, tmp_path) -> None:
+    _, _, out, cache = first
+    ckpt = tmp_path / "checkpoints"
+    shutil.copytree(resolve_checkpoint_dir("data/checkpoints"), ckpt)
+    mapper, _ = load_mapper(ckpt)
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for p in mapper.parameters():
+            p.add_(0.5 * torch.randn(p.shape, generator=g) * p.std().clamp_min(1e-3))
+    save_mapper(mapper, ckpt, {"test": "perturbed retrain"})
+    old = {r.stem: (out / r.stem / "sit-stand_seed3" / "sample_0" / "motion.npz").read_bytes() for r in rooms[:3]}
+    state, report = run_reprocess(rooms, str(ckpt), ACTIONS, samples=1, seed=3, out=str(out), cache=str(cache),
+                                  workers=2, config=OVERRIDES, keep_server=True)
+    assert report["changed_models"] == ["neural_mapper"]
+    for room in rooms[:3]:
+        rec = report["rooms"][room.stem]["sit-stand_seed3"]
+        assert rec["reused"] == ["preprocess", "anchors"]
+        assert rec["recomputed"] == ["planning", "completion", "optimisation", "export"]
+    assert report["reused"]["anchors"] == 3 and report["recomputed"]["planning"] == 3
+    new = {r.stem: (out / r.stem / "sit-stand_seed3" / "sample_0" / "motion.npz").read_bytes() for r in rooms[:3]}
+    assert any(new[k] != old[k] for k in old)
+    doc = json.loads((out / "report.json").read_text())
+    assert doc["scenes"]["bedroom_0"]["sequences"]["sit-stand_seed3"]["digests"]["checkpoints"]["neural_mapper"] \
+        == report["checkpoints"]["neural_mapper"]
+
+
+def test_generate_dataset_writes_a_versioned_dataset_and_a_rerun_keeps_the_version(first, rooms, tmp_path) -> None:
+    _, _, _, cache = first
+    params = dict(root=str(tmp_path / "datasets"), name="unit", scenes=[str(r) for r in rooms[:2]], actions=ACTIONS,
+                  samples=1, seed=3, cache=str(cache), config=OVERRIDES)
+    state = run_on_dask(generate_dataset, params, workers=2, keep_server=True)
+    assert state.is_completed(), state.message
+    base = tmp_path / "datasets" / "unit"
+    version = (base / "LATEST").read_text().strip()
+    manifest = json.loads((base / version / "manifest.json").read_text())
+    assert manifest["counts"]["scenes"] == 2 and manifest["counts"]["samples"] == 2
+    samples = pq.read_table(base / version / "samples.parquet").to_pylist()
+    assert {s["scene_id"] for s in samples} == {"bedroom_0", "living_0"}
+    frames = sum(pq.read_metadata(base / version / f["path"]).num_rows for f in manifest["files"])
+    assert frames == manifest["counts"]["frames"] == sum(s["frames"] for s in samples)
+    assert manifest["inputs"]["checkpoints"] and len(manifest["inputs"]["scenes"]) == 2
+    again = run_on_dask(generate_dataset, params, workers=2, keep_server=True)
+    assert again.is_completed()
+    assert (base / "LATEST").read_text().strip() == version
+    assert json.loads((base / version / "manifest.json").read_text())["created"] == manifest["created"]
+    assert sorted(p.name for p in base.iterdir()) == ["LATEST", version]
+
+
+def test_populate_scene_recomputes_a_stage_whose_result_file_is_gone(first, rooms, tmp_path) -> None:
+    _, _, _, cache = first
+    room, out = rooms[0], tmp_path / "out"
+    state = populate_scene(str(room), ACTIONS, 1, 3, str(out), str(cache), OVERRIDES, return_state=True)
+    outcome = state.result()
+    stages = outcome["sequences"]["sit-stand_seed3"]["stages"]
+    assert [s for s, r in stages.items() if not r["cached"]] == ["export"]  # a new output folder, same work
+    assert (out / room.stem / "sit-stand_seed3" / "sample_0" / "motion.npz").is_file()
+    Path(stages["optimisation"]["uri"].removeprefix("file://")).unlink()
+    outcome = populate_scene(str(room), ACTIONS, 1, 3, str(out), str(cache), OVERRIDES, return_state=True).result()
+    again = outcome["sequences"]["sit-stand_seed3"]["stages"]
+    assert [s for s, r in again.items() if not r["cached"]] == ["optimisation"]
+    assert Path(again["optimisation"]["uri"].removeprefix("file://")).is_file()
