@@ -55,6 +55,14 @@ def default_cache() -> str:
     return default_cache_dir()
 
 
+def _size(path: str) -> int:
+    """Bytes of a local scene file (a rough measure of its work); 0 for remote or missing ones."""
+    try:
+        return Path(path).stat().st_size
+    except OSError:
+        return 0
+
+
 def start_workers() -> float:
     """Start the running flow's Dask cluster now (prefect_dask starts it on the first submit); seconds taken."""
     from prefect.context import get_run_context
@@ -78,10 +86,13 @@ def populate_rooms(scenes: Sequence[str] | Sequence[SceneEntry], actions: Sequen
     digests = checkpoint_digests(config)
     cache = cache or default_cache()
     out_dir = Path(out).resolve()
-    futures = room_task.map(entries, unmapped(sequences), unmapped(samples), unmapped(seed), unmapped(config),
+    # largest rooms first: the last worker to finish then holds a small room, not a big one
+    order = sorted(range(len(entries)), key=lambda i: -_size(entries[i].path))
+    futures = room_task.map([entries[i] for i in order], unmapped(sequences), unmapped(samples), unmapped(seed), unmapped(config),
                             unmapped(cache), unmapped(str(out_dir)), unmapped(str(state_dir() / "scratch")),
                             unmapped(digests))
-    outcomes = [f.result() for f in futures]
+    done = {i: f.result() for i, f in zip(order, futures)}
+    outcomes = [done[i] for i in range(len(entries))]
     stages = {s: {"cached": 0, "computed": 0} for s in STAGES}
     for o in outcomes:
         for seq in o["sequences"].values():

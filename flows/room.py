@@ -8,6 +8,7 @@ they are gone, the task's cache entry is refreshed instead of returning a stale 
 
 from __future__ import annotations
 
+import resource
 import time
 import traceback
 from pathlib import Path
@@ -92,6 +93,7 @@ def run_room(scene: SceneEntry, sequences: Sequence[Sequence[str]], n_samples: i
             write_sequence_report(Path(job.out), job.scene_id, sequence_id(job.actions, job.seed),
                                   failed_entry(base, exc))
     outcome["seconds"] = round(time.perf_counter() - t0, 4)
+    outcome["worker_peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     return outcome
 
 

@@ -3,8 +3,8 @@ the Dask task runner (a LocalCluster, or an existing scheduler).
 
 Dask worker processes cannot use Prefect's ephemeral in-process API — each would try to start its own
 and time out — so a run on Dask needs a real server. `api_server()` reuses `$PREFECT_API_URL` when set,
-else a server this project started earlier (recorded in the state folder) when it still answers, else
-starts one on 127.0.0.1 (SQLite under the state folder) and says where its UI is.
+else a server an earlier run kept running (`--keep-server`, recorded in the state folder) when it still
+answers, else starts one on 127.0.0.1 (SQLite under the state folder) for the length of the run.
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ import contextlib
 import fcntl
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -51,10 +50,25 @@ class ApiServer:
         """Stop the server if this process started it (a reused or external one keeps running)."""
         if self.started and self.pid:
             _drain_prefect_queues()
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.pid, signal.SIGTERM)
-            _record_file().unlink(missing_ok=True)
+            _terminate_tree(self.pid)
             self.started = False
+
+
+def _terminate_tree(pid: int, timeout_s: float = 10.0) -> None:
+    import psutil
+
+    try:
+        root = psutil.Process(pid)
+    except psutil.NoSuchProcess:
+        return
+    procs = [*root.children(recursive=True), root]
+    for p in procs:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            p.terminate()
+    _, alive = psutil.wait_procs(procs, timeout=timeout_s)
+    for p in alive:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            p.kill()
 
 
 def _drain_prefect_queues() -> None:
@@ -85,36 +99,42 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def api_server(timeout_s: float = 120.0) -> ApiServer:
-    """A Prefect API URL every worker can reach: `$PREFECT_API_URL`, a server started earlier, or a new one."""
+def api_server(keep: bool = False, timeout_s: float = 120.0) -> ApiServer:
+    """A Prefect API URL every worker can reach: `$PREFECT_API_URL`, a server kept running by an earlier
+    run (`keep`), or a new one on 127.0.0.1.
+
+    A new server without `keep` lives in this process's group, so it goes when the run is killed; with
+    `keep` it gets a session of its own, outlives the run and is recorded for the next run to reuse."""
     if os.environ.get("PREFECT_API_URL"):
         return ApiServer(os.environ["PREFECT_API_URL"])
     record = _record_file()
     record.parent.mkdir(parents=True, exist_ok=True)
     with open(record.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # two runs starting at once share one server
+        fcntl.flock(lock, fcntl.LOCK_EX)  # two runs starting at once: the second finds the first's server
         if record.exists():
             known = json.loads(record.read_text())
             if _healthy(known["url"]):
                 return ApiServer(known["url"], started=False, pid=known.get("pid"))
+            record.unlink()
         port = _free_port()
         url = f"http://127.0.0.1:{port}/api"
         log = open(state_dir() / "prefect-server.log", "ab")
-        env = {**os.environ, "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "PREFECT_API_URL": ""}
+        env = {**os.environ, "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}
+        env.pop("PREFECT_API_URL", None)
         proc = subprocess.Popen([sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1",
                                  "--port", str(port)], stdout=log, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True)
+                                start_new_session=keep)
         deadline = time.monotonic() + timeout_s
         while not _healthy(url):
             if proc.poll() is not None or time.monotonic() > deadline:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(proc.pid, signal.SIGTERM)
+                _terminate_tree(proc.pid)
                 raise OrchestrationError(f"the local Prefect server did not start within {timeout_s:.0f} s; see "
                                          f"{state_dir() / 'prefect-server.log'}, or set PREFECT_API_URL to a "
                                          "running server")
             time.sleep(0.5)
-        record.write_text(json.dumps({"url": url, "pid": proc.pid}))
-        return ApiServer(url, started=True, pid=proc.pid)
+        if keep:
+            record.write_text(json.dumps({"url": url, "pid": proc.pid}))
+        return ApiServer(url, started=not keep, pid=proc.pid)
 
 
 @contextlib.contextmanager
@@ -161,13 +181,13 @@ def run_on_dask(flow: Any, params: dict[str, Any], workers: int | None = None, a
                 keep_server: bool = False, on_server: Callable[[ApiServer], None] | None = None) -> Any:
     """Run `flow(**params)` on a Dask task runner with an API its workers reach; its final state.
 
-    A server this call started is stopped at the end unless `keep_server` (a reused one keeps running)."""
-    server = api_server()
+    A server this call starts is stopped at the end, unless `keep_server` (then it stays up for the UI
+    and the next run); a reused one keeps running."""
+    server = api_server(keep=keep_server)
     if on_server is not None:
         on_server(server)
     try:
         with prefect_api(server):
             return flow.with_options(task_runner=dask_runner(workers, address))(**params, return_state=True)
     finally:
-        if not keep_server:
-            server.stop()
+        server.stop()
