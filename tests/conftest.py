@@ -88,3 +88,13 @@ def analytic_box_sdf(points: np.ndarray, center, size) -> np.ndarray:
     outside = np.linalg.norm(np.maximum(q, 0), axis=-1)
     inside = np.minimum(q.max(axis=-1), 0)
     return outside + inside
+
+
+@pytest.fixture(scope="module")
+def prefect_server():
+    """A real local Prefect server, started the way `scenemotion collection` starts one, for one test module."""
+    runtime = pytest.importorskip("flows.runtime")
+    srv = runtime.api_server()
+    with runtime.prefect_api(srv):
+        yield srv
+    srv.stop()

@@ -28,20 +28,11 @@ flows_collection = pytest.importorskip("flows.collection")
 from flows.dataset import generate_dataset  # noqa: E402
 from flows.populate_scene import populate_scene  # noqa: E402
 from flows.reprocess import run_reprocess  # noqa: E402
-from flows.runtime import api_server, prefect_api, run_on_dask  # noqa: E402
+from flows.runtime import run_on_dask  # noqa: E402
 
 ACTIONS = ["sit,stand"]
 OVERRIDES = {"optim": {"iterations": 10}, "preview": False, "glb": False}
 STAGE_NAMES = ("preprocess", "anchors", "planning", "completion", "optimisation", "export")
-
-
-@pytest.fixture(scope="module")
-def server():
-    """A real local Prefect server, started the way `scenemotion collection` starts one."""
-    srv = api_server()
-    with prefect_api(srv):
-        yield srv
-    srv.stop()
 
 
 @pytest.fixture(scope="module")
@@ -57,16 +48,16 @@ def rooms(tmp_path_factory) -> list[Path]:
 
 
 @pytest.fixture(scope="module")
-def first(server, rooms, tmp_path_factory):
+def first(prefect_server, rooms, tmp_path_factory):
     out, cache = tmp_path_factory.mktemp("coll_out"), tmp_path_factory.mktemp("coll_cache")
     state, summary = flows_collection.run_collection(rooms, ACTIONS, samples=1, seed=3, out=str(out),
-                                                     cache=str(cache), workers=2, config=OVERRIDES, keep_server=True)
+                                                     cache=str(cache), workers=2, config=OVERRIDES)
     return state, summary, out, cache
 
 
 def _rerun(rooms, out, cache):
     return flows_collection.run_collection(rooms, ACTIONS, samples=1, seed=3, out=str(out), cache=str(cache),
-                                           workers=2, config=OVERRIDES, keep_server=True)
+                                           workers=2, config=OVERRIDES)
 
 
 def test_a_broken_room_is_reported_and_the_others_finish(first, rooms) -> None:
@@ -93,7 +84,7 @@ def test_outputs_match_a_direct_library_run_with_the_same_seed(first, rooms, tmp
         assert pq.read_table(out / frames).equals(pq.read_table(tmp_path / frames))
 
 
-def test_a_rerun_is_all_cache_hits_in_a_small_fraction_of_the_time(first, rooms, server) -> None:
+def test_a_rerun_is_all_cache_hits_in_a_small_fraction_of_the_time(first, rooms) -> None:
     _, summary1, out, cache = first
     before = {p: p.stat().st_mtime_ns for p in out.rglob("motion.npz")}
     state, summary2 = _rerun(rooms, out, cache)
@@ -123,7 +114,7 @@ def test_replacing_one_checkpoint_recomputes_exactly_the_stages_downstream(first
     save_mapper(mapper, ckpt, {"test": "perturbed retrain"})
     old = {r.stem: (out / r.stem / "sit-stand_seed3" / "sample_0" / "motion.npz").read_bytes() for r in rooms[:3]}
     state, report = run_reprocess(rooms, str(ckpt), ACTIONS, samples=1, seed=3, out=str(out), cache=str(cache),
-                                  workers=2, config=OVERRIDES, keep_server=True)
+                                  workers=2, config=OVERRIDES)
     assert report["changed_models"] == ["neural_mapper"]
     for room in rooms[:3]:
         rec = report["rooms"][room.stem]["sit-stand_seed3"]
@@ -141,7 +132,7 @@ def test_generate_dataset_writes_a_versioned_dataset_and_a_rerun_keeps_the_versi
     _, _, _, cache = first
     params = dict(root=str(tmp_path / "datasets"), name="unit", scenes=[str(r) for r in rooms[:2]], actions=ACTIONS,
                   samples=1, seed=3, cache=str(cache), config=OVERRIDES)
-    state = run_on_dask(generate_dataset, params, workers=2, keep_server=True)
+    state = run_on_dask(generate_dataset, params, workers=2)
     assert state.is_completed(), state.message
     base = tmp_path / "datasets" / "unit"
     version = (base / "LATEST").read_text().strip()
@@ -152,7 +143,7 @@ def test_generate_dataset_writes_a_versioned_dataset_and_a_rerun_keeps_the_versi
     frames = sum(pq.read_metadata(base / version / f["path"]).num_rows for f in manifest["files"])
     assert frames == manifest["counts"]["frames"] == sum(s["frames"] for s in samples)
     assert manifest["inputs"]["checkpoints"] and len(manifest["inputs"]["scenes"]) == 2
-    again = run_on_dask(generate_dataset, params, workers=2, keep_server=True)
+    again = run_on_dask(generate_dataset, params, workers=2)
     assert again.is_completed()
     assert (base / "LATEST").read_text().strip() == version
     assert json.loads((base / version / "manifest.json").read_text())["created"] == manifest["created"]

@@ -105,3 +105,20 @@ def test_a_collection_killed_half_way_resumes_with_finished_rooms_cached(tmp_pat
         assert pq.read_table(table).num_rows > 0
     report = json.loads((out / "report.json").read_text())
     assert report["summary"] == {"scenes": 3, "failed": 0, "samples": 3}
+
+
+def test_generate_dataset_makes_its_rooms_when_given_none(prefect_server, tmp_path) -> None:
+    from flows.dataset import generate_dataset
+    from flows.runtime import run_on_dask
+
+    params = dict(root=str(tmp_path / "datasets"), name="made", rooms=2, room_kinds=["bedroom", "office"],
+                  room_seed=4, actions=["sit,stand"], samples=1, seed=0, cache=str(tmp_path / "cache"),
+                  config={"optim": {"iterations": 5}, "preview": False, "glb": False})
+    state = run_on_dask(generate_dataset, params, workers=2)
+    assert state.is_completed(), state.message
+    base = tmp_path / "datasets" / "made"
+    assert sorted(p.name for p in (base / "rooms").glob("*.ply")) == ["bedroom_4.ply", "office_5.ply"]
+    manifest = json.loads((base / (base / "LATEST").read_text().strip() / "manifest.json").read_text())
+    assert [s["id"] for s in manifest["inputs"]["scenes"]] == ["bedroom_4", "office_5"]
+    assert manifest["counts"]["samples"] == 2 and manifest["counts"]["failed_scenes"] == 0
+    assert manifest["metrics"]["non_collision"]["min"] > 0.5
