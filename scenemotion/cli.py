@@ -293,10 +293,25 @@ def evaluate_command(
     cache: str = typer.Option(None, "--cache", help="Scene cache root (default $SCENEMOTION_CACHE)."),
     checkpoints: Path = typer.Option(None, "--checkpoints", help="Folder of all checkpoints (default data/checkpoints)."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
+    workers: int = typer.Option(0, "--workers", help="Fan the rooms out on a local Dask cluster of N workers "
+                                "(the `evaluate` flow, through Prefect); 0 runs them in this process."),
+    dask_address: str = typer.Option(None, "--dask-address", help="Fan the rooms out on an existing Dask cluster."),
 ) -> None:
     """The paper's evaluation (Tables 1-3, the supplement's physical table, semantic correctness, time per stage)."""
     import shlex
     import time
+
+    if workers or dask_address:
+        from flows.evaluate import run_evaluate
+
+        state = run_evaluate(workers or None, dask_address, rooms=rooms, corpus=str(corpus), out=str(out),
+                             samples=samples, quick=quick, cache=cache or default_cache_dir(),
+                             checkpoints=str(checkpoints) if checkpoints else None, seed=seed,
+                             on_server=lambda s: console.print(f"Prefect UI {s.ui}"))
+        console.print(f"results    {out / 'results.json'}\n           {out / 'RESULTS.md'}\n{state.message}")
+        if not state.is_completed():
+            raise typer.Exit(1)
+        return
 
     from scenemotion.evaluation import DEFAULT_EVAL, EvalSettings, resolve_rooms, run_evaluation
 

@@ -200,3 +200,26 @@ def test_cli_without_a_corpus_says_to_build_one(tmp_path) -> None:
     assert bad.exit_code == 2 and "make corpus" in bad.output and "Traceback" not in bad.output
     with pytest.raises(InputFileError, match="no scene meshes"):
         folder_rooms(tmp_path)
+
+
+@pytest.mark.slow
+def test_the_evaluate_flow_on_dask_pools_the_same_numbers_and_reruns_from_cache(corpus, quick_run, prefect_server,
+                                                                                 tmp_path) -> None:
+    from flows.evaluate import run_evaluate
+
+    corpus_dir, cache = corpus
+    results, _ = quick_run
+    params = dict(rooms="test", corpus=str(corpus_dir), out=str(tmp_path / "eval"), quick=True, cache=str(cache))
+    state = run_evaluate(workers=2, **params)
+    assert state.is_completed(), state.message
+    flowed = json.loads((tmp_path / "eval" / "results.json").read_text())
+    for table in ("table1", "table2", "table3"):
+        assert flowed[table]["rows"] == json.loads(json.dumps(results[table]["rows"])), table
+    again = run_evaluate(workers=2, **params)
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterId
+
+    with get_client(sync_client=True) as client:
+        runs = client.read_task_runs(flow_run_filter=FlowRunFilter(
+            id=FlowRunFilterId(any_=[again.state_details.flow_run_id])))
+    assert runs and all(r.state.name == "Cached" for r in runs)
