@@ -9,7 +9,7 @@ OUT    ?= out
 
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: setup demo test test-slow test-all bench rooms corpus train clean
+.PHONY: setup demo test test-slow test-all bench bench-collection evaluate evaluate-quick rooms corpus train clean
 
 setup: $(STAMP)
 
@@ -40,6 +40,17 @@ bench: setup
 	$(PY) benchmarks/body.py
 	$(PY) benchmarks/corpus.py
 
+# Dask throughput of populate_collection: 1 vs 2 workers, the cached rerun, overhead, memory (run alone)
+bench-collection: setup
+	$(PY) benchmarks/collection.py
+
+# the paper's tables on the corpus' test rooms (needs `make corpus`); about 19 min on 2 cores
+evaluate: setup
+	$(VENV)/bin/scenemotion evaluate --rooms test --corpus corpus --out eval --cache $(CACHE)
+
+evaluate-quick: setup
+	$(VENV)/bin/scenemotion evaluate --rooms test --corpus corpus --out eval-quick --cache $(CACHE) --quick
+
 # the default training corpus (6 rooms x 3 min); the tests build a much smaller one themselves
 corpus: setup
 	$(VENV)/bin/scenemotion corpus build --out corpus --cache $(CACHE)
@@ -54,4 +65,4 @@ rooms: setup
 	$(PY) scripts/make_sample_rooms.py
 
 clean:
-	rm -rf $(CACHE) $(OUT) .pytest_cache
+	rm -rf $(CACHE) $(OUT) .pytest_cache .scenemotion eval eval-quick

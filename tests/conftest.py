@@ -98,3 +98,15 @@ def prefect_server():
     with runtime.prefect_api(srv):
         yield srv
     srv.stop()
+
+
+@pytest.fixture(scope="session")
+def tiny_corpus(tmp_path_factory) -> tuple[Path, Path]:
+    """(corpus folder, scene cache) of a 2-room corpus, 15 s of people per room (one room in the test split)."""
+    from scenemotion.config import CorpusConfig
+    from scenemotion.datasets.corpus.build import build_corpus
+
+    root = tmp_path_factory.mktemp("tiny_corpus")
+    build_corpus(CorpusConfig(rooms=2, minutes_per_room=0.25, episode_s=15.0, mocap=False, kinds=("bedroom", "living")),
+                 root / "corpus", cache_root=root / "cache")
+    return root / "corpus", root / "cache"

@@ -144,7 +144,8 @@ def _prefect(*args: str, env: dict[str, str], timeout: float, cwd: Path = REPO) 
     """Run the `prefect` CLI of this interpreter; fail the test with its output when it exits non-zero."""
     proc = subprocess.run([sys.executable, "-m", "prefect", *args], cwd=cwd, env=env, capture_output=True,
                           text=True, timeout=timeout)
-    assert proc.returncode == 0, f"prefect {' '.join(args)} exited {proc.returncode}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    assert proc.returncode == 0, (f"prefect {' '.join(args)} exited {proc.returncode}:\n"
+                                  f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
     return proc
 
 
@@ -274,7 +275,8 @@ def _wait_for_final_state(run_id, worker: subprocess.Popen, log_path: Path):
                 pytest.fail(f"the worker exited ({worker.returncode}) with the run {state and state.type.value}:\n"
                             f"{_tail(log_path)}")
             if time.monotonic() > deadline:
-                pytest.fail(f"the run was still {state and state.type.value} after {RUN_TIMEOUT_S} s:\n{_tail(log_path)}")
+                pytest.fail(f"the run was still {state and state.type.value} after {RUN_TIMEOUT_S} s:\n"
+                            f"{_tail(log_path)}")
             time.sleep(2)
 
 

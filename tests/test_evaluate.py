@@ -13,8 +13,6 @@ import numpy as np
 import pytest
 
 from scenemotion.completion.inference import COMPLETION_METHODS
-from scenemotion.config import CorpusConfig
-from scenemotion.datasets.corpus.build import build_corpus
 from scenemotion.errors import ConfigError, InputFileError
 from scenemotion.evaluation import (EvalSettings, aggregate, corpus_rooms, evaluate_room, folder_rooms,
                                     run_evaluation)
@@ -26,12 +24,9 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(scope="module")
-def corpus(tmp_path_factory) -> tuple[Path, Path]:
-    """(corpus folder, scene cache) of a 2-room, 15-second-per-room corpus, as tests/test_populate.py builds it."""
-    root = tmp_path_factory.mktemp("eval_corpus")
-    build_corpus(CorpusConfig(rooms=2, minutes_per_room=0.25, episode_s=15.0, mocap=False, kinds=("bedroom", "living")),
-                 root / "corpus", cache_root=root / "cache")
-    return root / "corpus", root / "cache"
+def corpus(tiny_corpus) -> tuple[Path, Path]:
+    """(corpus folder, scene cache): the session's tiny corpus (conftest.py)."""
+    return tiny_corpus
 
 
 @pytest.fixture(scope="module")

@@ -17,8 +17,7 @@ from scenemotion.body.pose_code import sixd_to_rotmat
 from scenemotion.completion.checkpoints import save_completion
 from scenemotion.completion.clips import build_clips
 from scenemotion.completion.train import train_model
-from scenemotion.config import DEFAULT_POPULATE, CompletionTrainConfig, CorpusConfig
-from scenemotion.datasets.corpus.build import build_corpus
+from scenemotion.config import DEFAULT_POPULATE, CompletionTrainConfig
 from scenemotion.datasets.corpus.store import load_corpus
 from scenemotion.errors import UnknownActionError
 from scenemotion.io.checkpoints import resolve_checkpoint_dir
@@ -32,17 +31,15 @@ ACTIONS = ("sit", "lie", "stand")
 
 
 @pytest.fixture(scope="module")
-def checkpoints(tmp_path_factory) -> Path:
+def checkpoints(tmp_path_factory, tiny_corpus) -> Path:
     """Shipped anchor + mapper checkpoints and a tiny completion model trained on a tiny corpus."""
     root = tmp_path_factory.mktemp("populate_models")
     shipped = resolve_checkpoint_dir("data/checkpoints")
     for name in ("anchor_pose_cvae", "anchor_place_refiner", "neural_mapper"):
         for ext in (".pt", ".json"):
             shutil.copy(shipped / f"{name}{ext}", root / f"{name}{ext}")
-    corpus_dir = root / "corpus"
-    build_corpus(CorpusConfig(rooms=2, minutes_per_room=0.25, episode_s=15.0, mocap=False, kinds=("bedroom", "living")),
-                 corpus_dir, cache_root=root / "cache")
-    clips = build_clips(load_corpus(corpus_dir), corpus_dir, stride=15, cache_root=root / "cache")
+    corpus_dir, cache = tiny_corpus
+    clips = build_clips(load_corpus(corpus_dir), corpus_dir, stride=15, cache_root=cache)
     torch.manual_seed(0)
     model, metrics = train_model(clips, CompletionTrainConfig(steps=40, batch=16, width=32, ff=64, layers=1,
                                                               heads=2, latent=8, warmup_steps=5))
