@@ -27,7 +27,7 @@ import pytest
 pytest.importorskip("prefect")
 import yaml  # noqa: E402  (a dependency of prefect)
 
-from flows.runtime import api_server, dask_runner, prefect_api  # noqa: E402
+from flows.runtime import dask_runner  # noqa: E402
 
 from conftest import REPO  # noqa: E402
 
@@ -38,11 +38,10 @@ CONTAINER_FILES = [DEPLOY / "prefect.docker.yaml", DEPLOY / "prefect.k8s.yaml"]
 COLLECTION_ENTRYPOINT = "flows/collection.py:populate_collection"
 DATASET_ENTRYPOINT = "flows/dataset.py:generate_dataset"
 ROOM = "data/scenes/bedroom_0.ply"  # relative: only found when the run's working directory is the repository
-RUN_PARAMS = {"actions": ["sit,stand"], "samples": 1, "seed": 0,
-              "config": {"optim": {"iterations": 5}, "preview": False, "glb": False}}
+# samples and seed stay the deployment's defaults (merged in by the server)
+RUN_PARAMS = {"actions": ["sit,stand"], "config": {"optim": {"iterations": 5}, "preview": False, "glb": False}}
 RUN_TIMEOUT_S = 360
 FINAL = ("COMPLETED", "FAILED", "CRASHED", "CANCELLED")
-
 
 
 def _load(path: Path) -> dict:
@@ -150,11 +149,8 @@ def _prefect(*args: str, env: dict[str, str], timeout: float, cwd: Path = REPO) 
 
 
 @pytest.fixture(scope="module")
-def server():
-    srv = api_server()
-    with prefect_api(srv):
-        yield srv
-    srv.stop()
+def server(prefect_server):
+    return prefect_server
 
 
 @pytest.fixture(scope="module")
@@ -244,14 +240,15 @@ def test_a_process_worker_runs_the_collection_deployment(deployed, spec, server,
     with get_client(sync_client=True) as client:
         finished = client.read_flow_run(run.id)
     assert finished.deployment_id == deployment.id and finished.work_pool_name == deployment.work_pool_name
-    assert finished.parameters["scenes"] == [ROOM] and finished.parameters["samples"] == 1
-    motion = out / "bedroom_0" / "sit-stand_seed0" / "sample_0" / "motion.npz"
+    assert finished.parameters == {**want["parameters"], **params}
+    sample = out / "bedroom_0" / f"sit-stand_seed{want['parameters']['seed']}" / "sample_0"
+    motion = sample / "motion.npz"
     assert motion.is_file(), f"no {motion}\n{_tail(log_path)}"
     with np.load(motion) as npz:
         assert list(npz["actions"]) == ["sit", "stand"]
         assert npz["transl"].ndim == 2 and npz["transl"].shape[1] == 3 and len(npz["transl"]) > 30
         assert np.isfinite(npz["transl"]).all()
-    assert not (out / "bedroom_0" / "sit-stand_seed0" / "sample_0" / "preview.png").exists()  # config reached it
+    assert not (sample / "preview.png").exists()  # the config override reached the stages
     summary = json.loads((out / "collection.json").read_text())
     assert summary["flow_run_id"] == str(run.id) and summary["scenes"] == 1 and summary["failed"] == 0
     assert any(cache.rglob("manifest.json")), "the run did not use the cache it was given"
