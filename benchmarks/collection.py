@@ -60,8 +60,12 @@ def main() -> None:
     ap.add_argument("--workers", default="1,2")
     ap.add_argument("--iterations", type=int, default=100, help="motion optimisation iterations")
     ap.add_argument("--keep", default=None, help="keep outputs here (default: a temporary folder)")
+    ap.add_argument("--pin", action="store_true", help="pin each worker to one core (SCENEMOTION_PIN_WORKERS=1): "
+                    "the 1-worker run then uses one core, as the scaling target assumes")
     args = ap.parse_args()
 
+    if args.pin:
+        os.environ["SCENEMOTION_PIN_WORKERS"] = "1"
     from flows.collection import run_collection
     from flows.runtime import api_server, prefect_api
 
@@ -85,7 +89,8 @@ def main() -> None:
     finally:
         server.stop()
 
-    print(f"\n{len(rooms)} rooms × '{args.actions}' × {args.samples} sample(s), optimisation {args.iterations} it.")
+    print(f"\n{len(rooms)} rooms × '{args.actions}' × {args.samples} sample(s), optimisation {args.iterations} it., "
+          f"workers {'pinned to one core each' if args.pin else 'unpinned'}")
     print(f"{'run':<26}{'start-up s':>11}{'flow s':>9}{'rooms/min':>11}{'Σ stage s':>11}"
           f"{'overhead/room s':>17}{'overhead %':>12}{'peak RSS/worker MB':>20}{'failed':>8}")
     base = {}

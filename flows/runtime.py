@@ -158,7 +158,8 @@ def dask_runner(workers: int | None = None, address: str | None = None,
                 memory_limit: str = "4GiB") -> Any:
     """A DaskTaskRunner: on the scheduler at `address`, else a LocalCluster of `workers` processes, one
     thread each (one room at a time per worker). `$SCENEMOTION_DASK_ADDRESS` / `$SCENEMOTION_DASK_WORKERS`
-    are the defaults, so a deployment picks its cluster through its environment."""
+    are the defaults, so a deployment picks its cluster through its environment; `$SCENEMOTION_PIN_WORKERS=1`
+    pins each local worker to one core (`flows.worker`)."""
     from prefect_dask import DaskTaskRunner
 
     address = address or os.environ.get("SCENEMOTION_DASK_ADDRESS") or None
@@ -171,9 +172,9 @@ def dask_runner(workers: int | None = None, address: str | None = None,
     return DaskTaskRunner(cluster_class="distributed.LocalCluster",
                           cluster_kwargs={"n_workers": n, "threads_per_worker": 1, "processes": True,
                                           "memory_limit": memory_limit, "env": env,
-                                          # import the library and tasks while the cluster starts, not in
-                                          # the first room of every worker
-                                          "preload": ["flows.room"],
+                                          # import the library while the cluster starts, not in the first
+                                          # room of every worker; optionally one core per worker
+                                          "preload": ["flows.worker"],
                                           "dashboard_address": None})
 
 

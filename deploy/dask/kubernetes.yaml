@@ -43,7 +43,7 @@ spec:
             - --memory-limit
             - 4GiB
             - --preload
-            - flows.room
+            - flows.worker
             - --dashboard
             - --dashboard-address
             - "8788"

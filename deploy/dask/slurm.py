@@ -81,7 +81,7 @@ def make_cluster(args: argparse.Namespace):
                         scheduler_options={"port": 0 if args.dry_run else args.port,
                                            "dashboard_address": ":0" if args.dry_run else ":8787"},
                         job_script_prologue=prologue(args),
-                        worker_extra_args=["--preload", "flows.room"],
+                        worker_extra_args=["--preload", "flows.worker"],
                         log_directory=str(Path(args.repo) / ".scenemotion" / "slurm-logs"))
 
 
