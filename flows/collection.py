@@ -21,13 +21,15 @@ from prefect import flow, unmapped
 from prefect.runtime import flow_run
 from prefect.states import Completed, Failed, State
 
-from flows.room import room_task
+from flows.room import crashed_room, record_failure, room_task
+from scenemotion.anchors.actions import ANCHOR_ACTIONS, check_actions
 from flows.runtime import ApiServer, dask_runner, run_on_dask
 from scenemotion.config import DEFAULT_POPULATE, PopulateConfig, with_overrides
 from scenemotion.errors import ConfigError
 from scenemotion.io.atomic import write_json_atomic
 from scenemotion.pipeline.collection import SceneEntry, discover_scenes
-from scenemotion.pipeline.jobs import STAGES
+from scenemotion.pipeline.jobs import STAGES, SequenceJob
+from scenemotion.pipeline.outputs import merge_reports
 from scenemotion.pipeline.models import checkpoint_digests
 from tasks import state_dir
 
@@ -79,20 +81,40 @@ def populate_rooms(scenes: Sequence[str] | Sequence[SceneEntry], actions: Sequen
     """Fan the rooms out on the running flow's task runner; the run summary (also in `<out>/collection.json`).
 
     `startup_s` is the Dask cluster's start (workers importing the library), `seconds` the work after it."""
-    startup = start_workers()
-    t0 = time.perf_counter()
-    entries = [s for s in scenes if isinstance(s, SceneEntry)] or discover_scenes(scenes, up=up)  # type: ignore[arg-type]
+    given = [s for s in scenes if isinstance(s, SceneEntry)]
+    entries = given if len(given) == len(scenes) else discover_scenes([str(s) for s in scenes], up=up)
     sequences = parse_sequences(actions)
+    if samples < 1:
+        raise ConfigError(f"samples={samples}: ask for at least 1 sample per sequence")
+    known = tuple(ANCHOR_ACTIONS)
+    for seq in sequences:
+        check_actions(seq, known)
     digests = checkpoint_digests(config)
     cache = cache or default_cache()
     out_dir = Path(out).resolve()
+    startup = start_workers()  # after the checks: bad arguments fail before any cluster starts
+    t0 = time.perf_counter()
     # largest rooms first: the last worker to finish then holds a small room, not a big one
     order = sorted(range(len(entries)), key=lambda i: -_size(entries[i].path))
     futures = room_task.map([entries[i] for i in order], unmapped(sequences), unmapped(samples), unmapped(seed), unmapped(config),
                             unmapped(cache), unmapped(str(out_dir)), unmapped(str(state_dir() / "scratch")),
                             unmapped(digests))
-    done = {i: f.result() for i, f in zip(order, futures)}
+    done = {}
+    for i, f in zip(order, futures):
+        f.wait()
+        state = f.state
+        if state.is_completed():
+            done[i] = state.result()
+        else:  # the room task itself died (a killed worker, memory limit): the room failed, the others count
+            error = f"room task {state.name}: {state.message}"
+            done[i] = crashed_room(entries[i], sequences, seed, error)
+            for job_actions in sequences:
+                record_failure(SequenceJob(scene=entries[i].path, scene_id=entries[i].scene_id,
+                                           actions=tuple(job_actions), seed=int(seed), n_samples=int(samples),
+                                           config=config, store=cache, cache=cache, out=str(out_dir), scratch="",
+                                           checkpoints=digests), RuntimeError(error))
     outcomes = [done[i] for i in range(len(entries))]
+    merge_reports(out_dir)
     stages = {s: {"cached": 0, "computed": 0} for s in STAGES}
     for o in outcomes:
         for seq in o["sequences"].values():

@@ -15,6 +15,7 @@ from prefect.states import State
 
 from flows.collection import final_state, parse_sequences, populate_config, populate_rooms
 from flows.runtime import dask_runner
+from flows.train import fresh
 from scenemotion.geometry.scene import scene_digest
 from scenemotion.pipeline.artifacts import local_copy
 from scenemotion.pipeline.collection import discover_scenes
@@ -35,14 +36,16 @@ def generate_dataset(root: str = "datasets", name: str = "scenemotion", scenes: 
     """Populate `scenes` (or `rooms` new procedural rooms) into `<root>/<name>/<version>/` with a manifest."""
     base = Path(root).resolve() / name
     if scenes is None:
-        futures = [make_room.submit(room_kinds[i % len(room_kinds)], room_seed + i, str(base / "rooms"))
-                   for i in range(rooms)]
+        kinds = [room_kinds[i % len(room_kinds)] for i in range(rooms)]
+        futures = [fresh(make_room, base / "rooms" / f"{k}_{room_seed + i}.ply").submit(k, room_seed + i,
+                                                                                     str(base / "rooms"))
+                   for i, k in enumerate(kinds)]
         scenes = [f.result() for f in futures]
     cfg = populate_config(config, checkpoints)
     entries = discover_scenes(scenes, up=up)
     scratch = state_dir() / "scratch"
-    inputs = {"scenes": [{"id": e.scene_id, "path": e.path, "sha256": scene_digest(local_copy(e.path, scratch))}
-                         for e in entries],
+    inputs = {"scenes": [{"id": e.scene_id, "path": e.path, "up": e.up,
+                          "sha256": scene_digest(local_copy(e.path, scratch))} for e in entries],
               "actions": [list(a) for a in parse_sequences(actions)], "samples": samples, "seed": seed,
               "config": cfg.to_dict(), "config_digest": cfg.digest(), "checkpoints": checkpoint_digests(cfg)}
     version = dataset_version({k: v for k, v in inputs.items() if k != "config"})

@@ -12,11 +12,13 @@ import traceback
 from pathlib import Path
 from typing import Any, Callable
 
-from prefect import flow, task, unmapped
+from prefect import flow, task
 from prefect.states import Completed, Failed, State
 
 from flows.collection import default_cache, start_workers
 from flows.runtime import ApiServer, dask_runner, run_on_dask
+from flows.train import fresh
+from scenemotion.geometry.scene import scene_digest
 from scenemotion.digest import sha256_file, sha256_json
 from scenemotion.evaluation import EvalSettings, RoomSpec, aggregate, evaluate_reference, evaluate_room, \
     resolve_rooms, write_results
@@ -37,10 +39,23 @@ def _models_used(settings: EvalSettings) -> dict[str, str]:
     return checkpoint_digests(dataclasses.replace(settings.pipeline, plan_method="neural", completion_method="ours"))
 
 
+def _room_inputs(room: RoomSpec) -> list[str | None]:
+    """Digests of everything a room's part reads: mesh + labels sidecar, furniture layout, its corpus."""
+    furniture = sha256_file(room.furniture) if room.furniture and Path(room.furniture).is_file() else None
+    corpus = Path(room.corpus) / "manifest.json" if room.corpus else None
+    return [scene_digest(room.mesh), furniture, sha256_file(corpus) if corpus and corpus.is_file() else None]
+
+
 def _part_key(_ctx: Any, p: dict[str, Any]) -> str:
     room: RoomSpec = p["room"]
-    return "scenemotion-eval-" + sha256_json([p["settings"].digest(), sha256_file(room.mesh), p["checkpoints"],
+    return "scenemotion-eval-" + sha256_json([p["settings"].digest(), _room_inputs(room), p["checkpoints"],
                                               room.room_id, p["stats_dir"]])[:24]
+
+
+def _part_files(stats_dir: str, name: str, settings: EvalSettings) -> list[Path]:
+    """The files a cached part refers to (its statistics exist only when Table 3 is measured)."""
+    return [Path(stats_dir) / f"{name}.part.json"] + \
+        ([Path(stats_dir) / f"{name}.stats.npz"] if "motion" in settings.tables else [])
 
 
 @task(name="evaluate-room", task_run_name="evaluate-{room.room_id}", persist_result=True, cache_key_fn=_part_key)
@@ -81,12 +96,14 @@ def evaluate(rooms: str = "test", corpus: str = "corpus", out: str = "eval", sam
     startup = start_workers()
     t0 = time.perf_counter()
     digests = _models_used(settings)
-    futures = room_part.map(specs, unmapped(settings), unmapped(stats_dir), unmapped(cache), unmapped(digests))
+    futures = [fresh(room_part, *_part_files(stats_dir, r.room_id, settings)).submit(r, settings, stats_dir, cache, digests)
+               for r in specs]
     corpora = sorted({r.corpus for r in specs if r.corpus})
     ref = None
     if corpora and "motion" in settings.tables:
         manifest = Path(corpora[0]) / "manifest.json"
-        ref = reference_part.submit(corpora[0], sha256_file(manifest), settings, stats_dir, cache)
+        ref = fresh(reference_part, *_part_files(stats_dir, "reference", settings)).submit(
+            corpora[0], sha256_file(manifest), settings, stats_dir, cache)
     parts, failed = [], {}
     for room, fut in zip(specs, futures):
         part, error = _safe(fut.result)

@@ -55,23 +55,39 @@ def _error(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
+def record_failure(job: SequenceJob, exc: BaseException) -> None:
+    """The sequence's report says "failed" with the error (its earlier outputs, if any, are kept as they are)."""
+    base = sequence_base(job.scene, job.actions, job.seed, job.n_samples, job.config)
+    try:
+        write_sequence_report(Path(job.out), job.scene_id, sequence_id(job.actions, job.seed), failed_entry(base, exc),
+                              merge=False)
+    except Exception:  # noqa: BLE001 — the outcome still carries the error; the report cannot be written
+        pass
+
+
+def crashed_room(scene: SceneEntry, sequences: Sequence[Sequence[str]], seed: int, error: str) -> dict[str, Any]:
+    """The outcome of a room whose task itself failed (a killed worker, …): every sequence failed with `error`."""
+    seqs = {sequence_id(tuple(a), seed): {"status": "failed", "error": error, "stages": {}} for a in sequences}
+    return {"scene_id": scene.scene_id, "scene": scene.path, "status": "failed", "error": error, "sequences": seqs,
+            "seconds": 0.0}
+
+
 def run_room(scene: SceneEntry, sequences: Sequence[Sequence[str]], n_samples: int, seed: int,
              config: PopulateConfig, cache: str, out: str, scratch: str,
              checkpoints: dict[str, str]) -> dict[str, Any]:
     """Populate every sequence of one room through the stage tasks; the room's outcome (never raises)."""
     t0 = time.perf_counter()
-    config = config.replace(preprocess=config.preprocess.replace(up=scene.up))  # type: ignore[attr-defined]
     outcome: dict[str, Any] = {"scene_id": scene.scene_id, "scene": scene.path, "status": "ok", "error": None,
                                "sequences": {}}
-    jobs = [SequenceJob(scene=scene.path, scene_id=scene.scene_id, actions=tuple(a), seed=int(seed),
-                        n_samples=int(n_samples), config=config, store=cache, cache=cache, out=str(out),
-                        scratch=scratch, checkpoints=dict(checkpoints)) for a in sequences]
+    failure: Exception | None = None
     try:
+        config = config.replace(preprocess=config.preprocess.replace(up=scene.up))  # type: ignore[attr-defined]
         sha = scene_digest(local_copy(scene.path, scratch))
     except Exception as exc:  # noqa: BLE001 — any failure is this room's, recorded below
         sha, failure = "", exc
-    else:
-        failure = None
+    jobs = [SequenceJob(scene=scene.path, scene_id=scene.scene_id, actions=tuple(a), seed=int(seed),
+                        n_samples=int(n_samples), config=config, store=cache, cache=cache, out=str(out),
+                        scratch=scratch, checkpoints=dict(checkpoints)) for a in sequences]
     preprocessed: dict[str, Any] | None = None
     for job in jobs:
         record: dict[str, Any] = {"status": "ok", "error": None, "stages": {}}
@@ -89,9 +105,7 @@ def run_room(scene: SceneEntry, sequences: Sequence[Sequence[str]], n_samples: i
         except Exception as exc:  # noqa: BLE001 — a failing room never fails the collection
             record.update(status="failed", error=_error(exc), traceback=traceback.format_exc(limit=8))
             outcome.update(status="failed", error=outcome["error"] or f"{job.sequence_id}: {_error(exc)}")
-            base = sequence_base(job.scene, job.actions, job.seed, job.n_samples, job.config)
-            write_sequence_report(Path(job.out), job.scene_id, sequence_id(job.actions, job.seed),
-                                  failed_entry(base, exc))
+            record_failure(job, exc)
     outcome["seconds"] = round(time.perf_counter() - t0, 4)
     outcome["worker_peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     return outcome

@@ -59,9 +59,9 @@ def _terminate_tree(pid: int, timeout_s: float = 10.0) -> None:
 
     try:
         root = psutil.Process(pid)
-    except psutil.NoSuchProcess:
-        return
-    procs = [*root.children(recursive=True), root]
+        procs = [*root.children(recursive=True), root]
+    except psutil.NoSuchProcess:  # the server's own process is gone: end what it started
+        procs = [p for p in psutil.process_iter(["ppid"]) if p.info["ppid"] == pid]
     for p in procs:
         with contextlib.suppress(psutil.NoSuchProcess):
             p.terminate()
@@ -106,7 +106,11 @@ def api_server(keep: bool = False, timeout_s: float = 120.0) -> ApiServer:
     A new server without `keep` lives in this process's group, so it goes when the run is killed; with
     `keep` it gets a session of its own, outlives the run and is recorded for the next run to reuse."""
     if os.environ.get("PREFECT_API_URL"):
-        return ApiServer(os.environ["PREFECT_API_URL"])
+        url = os.environ["PREFECT_API_URL"].rstrip("/")
+        if not _healthy(url, timeout=10.0):
+            raise OrchestrationError(f"PREFECT_API_URL={url} does not answer; start that server, or unset "
+                                     "PREFECT_API_URL to let scenemotion start a local one")
+        return ApiServer(url)
     record = _record_file()
     record.parent.mkdir(parents=True, exist_ok=True)
     with open(record.with_suffix(".lock"), "w") as lock:
@@ -118,12 +122,12 @@ def api_server(keep: bool = False, timeout_s: float = 120.0) -> ApiServer:
             record.unlink()
         port = _free_port()
         url = f"http://127.0.0.1:{port}/api"
-        log = open(state_dir() / "prefect-server.log", "ab")
-        env = {**os.environ, "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}
-        env.pop("PREFECT_API_URL", None)
-        proc = subprocess.Popen([sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1",
-                                 "--port", str(port)], stdout=log, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=keep)
+        with open(state_dir() / "prefect-server.log", "ab") as log:
+            env = {**os.environ, "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}
+            env.pop("PREFECT_API_URL", None)
+            proc = subprocess.Popen([sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1",
+                                     "--port", str(port)], stdout=log, stderr=subprocess.STDOUT, env=env,
+                                    start_new_session=keep)
         deadline = time.monotonic() + timeout_s
         while not _healthy(url):
             if proc.poll() is not None or time.monotonic() > deadline:
@@ -165,7 +169,7 @@ def dask_runner(workers: int | None = None, address: str | None = None,
     address = address or os.environ.get("SCENEMOTION_DASK_ADDRESS") or None
     if address:
         return DaskTaskRunner(address=address)
-    n = int(workers or os.environ.get("SCENEMOTION_DASK_WORKERS", "2"))
+    n = int(workers if workers is not None else os.environ.get("SCENEMOTION_DASK_WORKERS", "2"))
     if n < 1:
         raise OrchestrationError(f"--workers {n}: give at least 1 Dask worker")
     env = {**WORKER_ENV, **{k: v for k, v in os.environ.items() if k.startswith(("PREFECT_", "SCENEMOTION_"))}}

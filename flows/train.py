@@ -4,13 +4,23 @@ the corpus digest and its training config, so rerunning after one change retrain
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
-from prefect import flow
+from prefect import Task, flow
 
 from scenemotion.config import AnchorTrainConfig, CompletionTrainConfig, CorpusConfig, with_overrides
 from scenemotion.planning.train import MapperTrainConfig
 from tasks.train import build_corpus, train_anchors, train_completion, train_mapper
+
+
+def _files(out: str, *models: str) -> list[Path]:
+    return [Path(out) / f"{m}{ext}" for m in models for ext in (".pt", ".json")]
+
+
+def fresh(task: Task, *files: Path) -> Task:
+    """`task`, with its cache entry refreshed when a file it made is gone (a cached path must exist)."""
+    return task.with_options(refresh_cache=True) if not all(f.exists() for f in files) else task
 
 
 @flow(name="train-models", log_prints=True)
@@ -19,13 +29,14 @@ def train_models(corpus: str = "corpus", out: str = "data/checkpoints", cache: s
                  mapper_config: dict[str, Any] | None = None,
                  completion_config: dict[str, Any] | None = None) -> dict[str, Any]:
     """Checkpoints of every model: {model: {"path", "sha256"}} (written into `out`)."""
-    ref = build_corpus(with_overrides(CorpusConfig(), corpus_config, "corpus_config"), corpus, cache)
-    futures = [train_anchors.submit(ref, out, with_overrides(AnchorTrainConfig(), anchors_config, "anchors_config"),
-                                    cache),
-               train_mapper.submit(ref, out, with_overrides(MapperTrainConfig(), mapper_config, "mapper_config"),
-                                   cache),
-               train_completion.submit(ref, out, with_overrides(CompletionTrainConfig(), completion_config,
-                                                                "completion_config"), cache)]
+    ref = fresh(build_corpus, Path(corpus) / "manifest.json")(
+        with_overrides(CorpusConfig(), corpus_config, "corpus_config"), corpus, cache)
+    futures = [fresh(train_anchors, *_files(out, "anchor_pose_cvae", "anchor_place_refiner")).submit(
+                   ref, out, with_overrides(AnchorTrainConfig(), anchors_config, "anchors_config"), cache),
+               fresh(train_mapper, *_files(out, "neural_mapper")).submit(
+                   ref, out, with_overrides(MapperTrainConfig(), mapper_config, "mapper_config"), cache),
+               fresh(train_completion, *_files(out, "completion")).submit(
+                   ref, out, with_overrides(CompletionTrainConfig(), completion_config, "completion_config"), cache)]
     models: dict[str, Any] = {}
     for f in futures:
         models.update(f.result())

@@ -302,8 +302,7 @@ def evaluate_command(
     import time
 
     if workers or dask_address:
-        from flows.evaluate import run_evaluate
-
+        run_evaluate = _orchestration("flows.evaluate").run_evaluate
         state = run_evaluate(workers or None, dask_address, rooms=rooms, corpus=str(corpus), out=str(out),
                              samples=samples, quick=quick, cache=cache or default_cache_dir(),
                              checkpoints=str(checkpoints) if checkpoints else None, seed=seed,
@@ -360,8 +359,7 @@ def collection_command(
                                      "running (its UI stays up; the next run reuses it)."),
 ) -> None:
     """Populate many rooms on Dask workers, one room per unit of work, cached and resumable (Prefect)."""
-    from flows.collection import run_collection
-
+    run_collection = _orchestration("flows.collection").run_collection
     overrides = {"optimize": not no_optimize, "preview": not no_preview, "glb": not no_glb}
     state, summary = run_collection(scenes, actions, samples, seed, str(out), cache or default_cache_dir(), workers,
                                     dask_address, overrides, str(checkpoints) if checkpoints else None, _up_axis(up),
@@ -373,6 +371,19 @@ def collection_command(
     console.print(f"report     {out / 'report.json'}\nsummary    {out / 'collection.json'}\n{state.message}")
     if not state.is_completed():
         raise typer.Exit(1)
+
+
+def _orchestration(module: str) -> Any:
+    """Import a flows module, or say which extra to install when Prefect / Dask are missing."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.split(".")[0] in ("prefect", "prefect_dask", "dask", "distributed"):
+            raise ScenemotionError(f"this command needs Prefect and Dask ({exc.name} is missing); install them "
+                                   "with `pip install -c constraints.txt -e '.[orchestration]'` (make setup does)")
+        raise
 
 
 def _floats(value: str, flag: str, n: int) -> list[float]:

@@ -12,7 +12,7 @@ import pytest
 from scenemotion.completion.inference import CompletedMotion
 from scenemotion.config import DEFAULT_POPULATE, with_overrides
 from scenemotion.errors import CacheCorruptError, ConfigError
-from scenemotion.pipeline.artifacts import StageStore
+from scenemotion.pipeline.artifacts import StageStore, local_copy
 from scenemotion.pipeline.collection import discover_scenes
 from scenemotion.pipeline.jobs import STAGES, SequenceJob, stage_keys
 from scenemotion.planning.plan import PlannedPath
@@ -132,3 +132,21 @@ def test_config_overrides_replace_nested_fields_and_name_unknown_ones() -> None:
         with_overrides(DEFAULT_POPULATE, {"optim": {"iterationz": 7}})
     with pytest.raises(ConfigError, match="mapping"):
         with_overrides(DEFAULT_POPULATE, {"optim": 3})
+
+
+def test_a_remote_scene_is_fetched_with_its_sidecar_and_again_when_it_changes(tmp_path) -> None:
+    import fsspec
+
+    fs = fsspec.filesystem("memory")
+    fs.pipe_file("/bucket/room.ply", b"ply one")
+    fs.pipe_file("/bucket/room.labels.json", b"{}")
+    first = local_copy("memory://bucket/room.ply", tmp_path)
+    assert first.read_bytes() == b"ply one" and first.with_name("room.labels.json").read_bytes() == b"{}"
+    assert local_copy("memory://bucket/room.ply", tmp_path) == first  # fetched once
+    fs.pipe_file("/bucket/room.ply", b"ply two, longer")
+    second = local_copy("memory://bucket/room.ply", tmp_path)
+    assert second != first and second.read_bytes() == b"ply two, longer"
+    assert not [p for p in (tmp_path / "inputs").iterdir() if p.name.startswith(".")]
+    assert local_copy(tmp_path / "here.ply", tmp_path) == tmp_path / "here.ply"  # local paths are used in place
+    with pytest.raises(FileNotFoundError, match="memory://bucket/none.ply"):
+        local_copy("memory://bucket/none.ply", tmp_path)

@@ -161,3 +161,12 @@ def test_populate_scene_recomputes_a_stage_whose_result_file_is_gone(first, room
     again = outcome["sequences"]["sit-stand_seed3"]["stages"]
     assert [s for s, r in again.items() if not r["cached"]] == ["optimisation"]
     assert Path(again["optimisation"]["uri"].removeprefix("file://")).is_file()
+
+
+def test_bad_arguments_fail_the_run_before_any_room_or_cluster_starts(prefect_server, rooms, tmp_path) -> None:
+    for kwargs, match in [(dict(actions=["sit,fly"]), "fly"), (dict(actions=ACTIONS, samples=0), "samples=0"),
+                          (dict(actions=ACTIONS, config={"optim": {"iterationz": 3}}), "iterationz")]:
+        state, summary = flows_collection.run_collection(rooms[:1], out=str(tmp_path / "out"), workers=1,
+                                                         **{"samples": 1, **kwargs})
+        assert state.is_failed() and match in state.message, state.message
+        assert summary["scenes"] == 0 and not (tmp_path / "out").exists()

@@ -79,12 +79,13 @@ def test_a_collection_killed_half_way_resumes_with_finished_rooms_cached(tmp_pat
     deadline = time.monotonic() + 400
     done: list[str] = []
     while time.monotonic() < deadline and proc.poll() is None:
-        done = [p.parent.parent.name for p in out.glob("*/sit-stand_seed1/report.json")
-                if json.loads(p.read_text()).get("status") == "ok"]
-        if done:
+        reports = sorted((p for p in out.glob("*/sit-stand_seed1/report.json")
+                          if json.loads(p.read_text()).get("status") == "ok"), key=lambda p: p.stat().st_mtime)
+        done = [p.parent.parent.name for p in reports]
+        if len(done) >= 2:  # one worker: the first room's export task has surely committed its cache record
             break
         time.sleep(0.2)
-    assert done, "no room finished before the deadline"
+    assert len(done) >= 2, "two rooms did not finish before the deadline"
     os.killpg(proc.pid, signal.SIGKILL)  # the CLI, its Dask workers and its Prefect server, mid-collection
     proc.wait()
     time.sleep(1.0)
@@ -93,9 +94,11 @@ def test_a_collection_killed_half_way_resumes_with_finished_rooms_cached(tmp_pat
     assert second.returncode == 0, log
     summary = json.loads((out / "collection.json").read_text())
     assert summary["failed"] == 0 and summary["scenes"] == 3
-    for room in done:
+    first_done = summary["rooms"][done[0]]["sequences"]["sit-stand_seed1"]["stages"]
+    assert all(s["cached"] for s in first_done.values()), first_done
+    for room in done[1:]:  # killed maybe between writing its files and recording its export: only that reruns
         stages = summary["rooms"][room]["sequences"]["sit-stand_seed1"]["stages"]
-        assert all(s["cached"] for s in stages.values()), (room, stages)
+        assert all(s["cached"] for name, s in stages.items() if name != "export"), (room, stages)
     for npz in out.glob("*/sit-stand_seed1/sample_*/motion.npz"):
         with np.load(npz) as f:
             assert np.isfinite(f["joints"]).all()

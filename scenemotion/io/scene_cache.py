@@ -64,8 +64,14 @@ class SceneCache:
             raise CacheCorruptError(f"scene cache entry {entry} is unreadable ({type(exc).__name__}: {exc})") from exc
 
     def store(self, pre: PreprocessedScene) -> str:
-        """Write an entry (replacing any broken one); returns its URI."""
+        """Write an entry (replacing any broken one); returns its URI. A valid entry already there (another
+        worker preprocessed the same content meanwhile) is kept as is: readers may be using it."""
         entry = self.entry(pre.scene_digest, pre.config.digest())
+        try:
+            if self.load(pre.scene_digest, pre.config) is not None:
+                return self.uri(pre.scene_digest, pre.config.digest())
+        except CacheCorruptError:
+            pass  # broken: replaced below
         blobs = _encode(pre)
         manifest = {
             "format": FORMAT,

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import shutil
 import typing
 import uuid
 import zipfile
@@ -151,20 +152,38 @@ class StageStore:
         return unpack_result(data, self.fs.unstrip_protocol(path))
 
 
+def _version_of(fs: fsspec.AbstractFileSystem, path: str) -> list[Any]:
+    """What changes when a remote object changes: size and whichever of ETag / mtime the store reports."""
+    info = fs.info(path)
+    return [info.get("size"), info.get("ETag") or info.get("etag") or info.get("md5Hash"),
+            str(info.get("LastModified") or info.get("mtime") or info.get("updated") or "")]
+
+
 def local_copy(uri: str | Path, scratch: str | Path) -> Path:
-    """A local path for `uri`: the path itself for local files, else a download into `scratch`
-    (named by a digest of the URI, fetched once and reused)."""
+    """A local path for `uri`: the path itself for local files, else a download into `scratch`, named by
+    the URI and the object's size / ETag / modification time (a changed object is fetched again), with
+    its `.labels.json` sidecar; mesh and sidecar arrive together (staged, then one rename)."""
     fs, path = fsspec.core.url_to_fs(str(uri))
     if isinstance(fs, LocalFileSystem):
         return Path(path)
-    target = Path(scratch) / "inputs" / sha256_json(str(uri))[:16] / Path(path).name
+    if not fs.exists(path):
+        raise FileNotFoundError(f"scene {uri} does not exist")
+    folder = Path(scratch) / "inputs" / sha256_json([str(uri), _version_of(fs, path)])[:16]
+    target = folder / Path(path).name
     if not target.exists():
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(f".{target.name}.tmp-{uuid.uuid4().hex[:8]}")
-        fs.get_file(path, str(tmp))
-        tmp.replace(target)
-        for side in (".labels.json",):  # a scene's semantic labels travel with it (see geometry.scene)
-            sidecar = path.rsplit(".", 1)[0] + side
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        staging = folder.with_name(f".{folder.name}.tmp-{uuid.uuid4().hex[:8]}")
+        staging.mkdir()
+        try:
+            fs.get_file(path, str(staging / target.name))
+            sidecar = path.rsplit(".", 1)[0] + ".labels.json"  # see geometry.scene.labels_path_for
             if fs.exists(sidecar):
-                fs.get_file(sidecar, str(target.with_name(target.stem + side)))
+                fs.get_file(sidecar, str(staging / (target.stem + ".labels.json")))
+            try:
+                staging.rename(folder)
+            except OSError:  # another process brought the same version first
+                pass
+        finally:
+            if staging.exists():
+                shutil.rmtree(staging, ignore_errors=True)
     return target

@@ -45,6 +45,10 @@ class SceneEntry:
     up: str = "z"
     fixed_id: bool = False  #: the id was given (manifest "id") and is kept as is
 
+    def __post_init__(self) -> None:
+        if self.up not in ("z", "y"):
+            raise ConfigError(f"scene {self.path}: up axis {self.up!r}; use 'z' or 'y'")
+
 
 def _is_mesh(name: str) -> bool:
     n = name.lower()

@@ -54,7 +54,12 @@ def write_manifest(version_dir: Path, name: str, version: str, inputs: dict[str,
     table = pa.Table.from_pylist(rows) if rows else pa.table({"scene_id": pa.array([], pa.string())})
     with atomic_path(version_dir / "samples.parquet") as tmp:
         pq.write_table(table, str(tmp))
-    frames = sorted((version_dir / "frames").rglob("*.parquet"))
+    ok = {(sid, seq) for sid, scene in report.get("scenes", {}).items()
+          for seq, rec in scene.get("sequences", {}).items() if rec.get("status") == "ok"}
+    # only the frames of sequences that are ok now: a sequence that failed on this run keeps its earlier
+    # files on disk (nothing written is deleted) but is not part of the version
+    frames = sorted(p for p in (version_dir / "frames").rglob("*.parquet")
+                    if (p.parent.name.removeprefix("scene="), p.stem) in ok)
     files = [{"path": str(p.relative_to(version_dir)), "sha256": sha256_file(p),
               "rows": pq.read_metadata(p).num_rows} for p in frames]
     metrics = {}

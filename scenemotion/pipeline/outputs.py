@@ -86,11 +86,16 @@ def write_frames(out: Path, scene_id: str, sequence_id: str, samples: Sequence[d
     return path
 
 
-def write_sequence_report(out: Path, scene_id: str, sequence_id: str, entry: dict[str, Any]) -> Path:
-    """`<out>/<scene_id>/<sequence_id>/report.json`, then the merged `<out>/report.json`."""
+def write_sequence_report(out: Path, scene_id: str, sequence_id: str, entry: dict[str, Any],
+                          merge: bool = True) -> Path:
+    """`<out>/<scene_id>/<sequence_id>/report.json`, then (with `merge`) the merged `<out>/report.json`.
+
+    Concurrent writers can each merge and the last rename wins, possibly without another's sequence: a
+    collection therefore writes with `merge=False` and merges once when every room is done."""
     path = sequence_folder(out, scene_id, sequence_id) / "report.json"
     write_json_atomic(path, {"format": REPORT_FORMAT, "scene_id": scene_id, "sequence_id": sequence_id, **entry})
-    merge_reports(out)
+    if merge:
+        merge_reports(out)
     return path
 
 

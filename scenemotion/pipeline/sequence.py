@@ -146,7 +146,7 @@ def export(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> StageRe
     timings = {"export": time.perf_counter() - t}
     entry = report_entry(base, digests, timings, True, samples, out)
     entry["stage_keys"] = dict(keys)
-    path = write_sequence_report(out, job.scene_id, job.sequence_id, entry)
+    path = write_sequence_report(out, job.scene_id, job.sequence_id, entry, merge=False)  # merged by the flow
     return _ref("export", keys["export"], str(path), round(time.perf_counter() - t, 4))
 
 
