@@ -359,13 +359,16 @@ def collection_command(
                                      "running (its UI stays up; the next run reuses it)."),
 ) -> None:
     """Populate many rooms on Dask workers, one room per unit of work, cached and resumable (Prefect)."""
+    from scenemotion.pipeline.jobs import STAGES as STAGE_ORDER
+
     run_collection = _orchestration("flows.collection").run_collection
     overrides = {"optimize": not no_optimize, "preview": not no_preview, "glb": not no_glb}
     state, summary = run_collection(scenes, actions, samples, seed, str(out), cache or default_cache_dir(), workers,
                                     dask_address, overrides, str(checkpoints) if checkpoints else None, _up_axis(up),
                                     keep_server, on_server=lambda s: console.print(f"Prefect UI {s.ui}"))
-    for stage, n in summary.get("stages", {}).items():
-        console.print(f"{stage:<13} {n['computed']} computed, {n['cached']} cached")
+    stages = summary.get("stages", {})
+    for stage in sorted(stages, key=lambda st: STAGE_ORDER.index(st) if st in STAGE_ORDER else len(STAGE_ORDER)):
+        console.print(f"{stage:<13} {stages[stage]['computed']} computed, {stages[stage]['cached']} cached")
     for scene_id, error in summary.get("failures", {}).items():
         err_console.print(f"[bold red]failed:[/] {scene_id}: {error}")
     console.print(f"report     {out / 'report.json'}\nsummary    {out / 'collection.json'}\n{state.message}")
