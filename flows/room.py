@@ -44,7 +44,7 @@ def _call_stage(stage: str, job: SequenceJob, keys: dict[str, str], sha: str) ->
     t = time.perf_counter()
     state = stage_task(job, keys, sha, return_state=True)
     ref = state.result()  # re-raises the stage's exception when it failed
-    cached = state.name == "Cached"
+    cached = state.name == "Cached" or bool(ref.get("reused"))  # a Prefect cache hit, or found in the stores
     seconds = ref["seconds"]
     compute = 0.0 if cached else float(sum(seconds) if isinstance(seconds, list) else seconds)
     return {"key": keys[stage], "cached": cached, "compute_s": round(compute, 4),

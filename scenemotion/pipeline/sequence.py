@@ -8,6 +8,7 @@ never the arrays — so results cross machines through the shared stores, not th
 
 from __future__ import annotations
 
+import functools
 import json
 import threading
 import time
@@ -74,15 +75,36 @@ def _ref(stage: str, key: str, uri: str, seconds: list[float] | float) -> StageR
     return {"stage": stage, "key": key, "uri": uri, "seconds": seconds}
 
 
+def _reusing(stage: str) -> Callable[[Callable[..., StageRef]], Callable[..., StageRef]]:
+    """Skip the stage when its result is already in the stores under its key (marked `reused`): a rerun
+    is cheap even when Prefect has no cache record of it (another state folder, a run killed between
+    writing a result and recording it)."""
+
+    def wrap(fn: Callable[..., StageRef]) -> Callable[..., StageRef]:
+        @functools.wraps(fn)
+        def run(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> StageRef:
+            if result_exists(stage, job, keys, scene_sha256):
+                where = (str(sequence_folder(Path(job.out), job.scene_id, job.sequence_id) / "report.json")
+                         if stage == "export" else StageStore(job.store).uri(stage, keys[stage]))
+                return {**_ref(stage, keys[stage], where, 0.0), "reused": True}
+            return fn(job, keys, scene_sha256)
+
+        return run
+
+    return wrap
+
+
 def preprocess(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> StageRef:
     """Stage 0: the scene's SDF, maps and BPS into the shared scene cache."""
     t = time.perf_counter()
     pre = preprocess_scene(local_copy(job.scene, job.scratch), job.config.preprocess, cache_root=job.cache)
     if pre.scene_digest != scene_sha256:
         raise CacheCorruptError(f"scene {job.scene} changed while it was being processed; run the flow again")
-    return _ref("preprocess", keys["preprocess"], str(pre.cache_uri), round(time.perf_counter() - t, 4))
+    return {**_ref("preprocess", keys["preprocess"], str(pre.cache_uri), round(time.perf_counter() - t, 4)),
+            "reused": bool(pre.cache_hit)}
 
 
+@_reusing("anchors")
 def anchors(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> StageRef:
     """Stage 1: one set of anchors per sample."""
     pre, models = scene_of(job, scene_sha256), _models(job)
@@ -93,6 +115,7 @@ def anchors(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> StageR
     return _ref("anchors", keys["anchors"], uri, seconds)
 
 
+@_reusing("planning")
 def planning(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> StageRef:
     """Stage 2: one planned path between consecutive anchors, per sample."""
     pre, models, store = scene_of(job, scene_sha256), _models(job), StageStore(job.store)
@@ -104,6 +127,7 @@ def planning(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> Stage
     return _ref("planning", keys["planning"], uri, seconds)
 
 
+@_reusing("completion")
 def completion(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> StageRef:
     """Stage 3: the completed motion through the anchors along the paths, per sample."""
     pre, models, store = scene_of(job, scene_sha256), _models(job), StageStore(job.store)
@@ -117,6 +141,7 @@ def completion(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> Sta
     return _ref("completion", keys["completion"], uri, seconds)
 
 
+@_reusing("optimisation")
 def optimisation(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> StageRef:
     """Stage 4: the motion optimisation (identity when the config turns it off), per sample."""
     pre, models, store = scene_of(job, scene_sha256), _models(job), StageStore(job.store)
@@ -127,6 +152,7 @@ def optimisation(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> S
     return _ref("optimisation", keys["optimisation"], uri, seconds)
 
 
+@_reusing("export")
 def export(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> StageRef:
     """Stage 5: body, metrics and every output file of the sequence (as `populate` writes them)."""
     t = time.perf_counter()
