@@ -21,14 +21,15 @@ from prefect import flow, unmapped
 from prefect.runtime import flow_run
 from prefect.states import Completed, Failed, State
 
-from flows.room import crashed_room, record_failure, room_task
+from flows.room import crashed_room, room_task
 from scenemotion.anchors.actions import ANCHOR_ACTIONS, check_actions
 from flows.runtime import ApiServer, dask_runner, run_on_dask
 from scenemotion.config import DEFAULT_POPULATE, PopulateConfig, with_overrides
 from scenemotion.errors import ConfigError
 from scenemotion.io.atomic import write_json_atomic
+from scenemotion.io.scene_cache import default_cache_root
 from scenemotion.pipeline.collection import SceneEntry, discover_scenes
-from scenemotion.pipeline.jobs import STAGES, SequenceJob
+from scenemotion.pipeline.jobs import STAGES
 from scenemotion.pipeline.outputs import merge_reports
 from scenemotion.pipeline.models import checkpoint_digests
 from tasks import state_dir
@@ -52,9 +53,8 @@ def populate_config(overrides: dict[str, Any] | None = None, checkpoints: str | 
 
 
 def default_cache() -> str:
-    from scenemotion.cli import default_cache_dir
-
-    return default_cache_dir()
+    """The cache root when a flow is given none (`$SCENEMOTION_CACHE`, else `~/.cache/scenemotion`)."""
+    return default_cache_root()
 
 
 def _size(path: str) -> int:
@@ -107,12 +107,7 @@ def populate_rooms(scenes: Sequence[str] | Sequence[SceneEntry], actions: Sequen
             done[i] = state.result()
         else:  # the room task itself died (a killed worker, memory limit): the room failed, the others count
             error = f"room task {state.name}: {state.message}"
-            done[i] = crashed_room(entries[i], sequences, seed, error)
-            for job_actions in sequences:
-                record_failure(SequenceJob(scene=entries[i].path, scene_id=entries[i].scene_id,
-                                           actions=tuple(job_actions), seed=int(seed), n_samples=int(samples),
-                                           config=config, store=cache, cache=cache, out=str(out_dir), scratch="",
-                                           checkpoints=digests), RuntimeError(error))
+            done[i] = crashed_room(entries[i], sequences, samples, seed, config, str(out_dir), error)
     outcomes = [done[i] for i in range(len(entries))]
     merge_reports(out_dir)
     stages = {s: {"cached": 0, "computed": 0} for s in STAGES}

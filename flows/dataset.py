@@ -15,13 +15,13 @@ from prefect.states import State
 
 from flows.collection import final_state, parse_sequences, populate_config, populate_rooms
 from flows.runtime import dask_runner
-from flows.train import fresh
 from scenemotion.geometry.scene import scene_digest
 from scenemotion.pipeline.artifacts import local_copy
 from scenemotion.pipeline.collection import discover_scenes
 from scenemotion.pipeline.dataset import dataset_version, write_manifest
 from scenemotion.pipeline.models import checkpoint_digests
 from tasks import state_dir
+from tasks.common import fresh
 from tasks.rooms import make_room
 
 ROOM_KINDS = ["bedroom", "living", "office", "dining"]

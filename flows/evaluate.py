@@ -17,13 +17,13 @@ from prefect.states import Completed, Failed, State
 
 from flows.collection import default_cache, start_workers
 from flows.runtime import ApiServer, dask_runner, run_on_dask
-from flows.train import fresh
 from scenemotion.geometry.scene import scene_digest
-from scenemotion.digest import sha256_file, sha256_json
+from scenemotion.digest import sha256_file
 from scenemotion.evaluation import EvalSettings, RoomSpec, aggregate, evaluate_reference, evaluate_room, \
     resolve_rooms, write_results
 from scenemotion.evaluation.report import write_part
 from scenemotion.pipeline.models import checkpoint_digests
+from tasks.common import digest_key, fresh
 
 
 def eval_settings(quick: bool = False, samples: int | None = None, checkpoints: str | None = None,
@@ -48,8 +48,8 @@ def _room_inputs(room: RoomSpec) -> list[str | None]:
 
 def _part_key(_ctx: Any, p: dict[str, Any]) -> str:
     room: RoomSpec = p["room"]
-    return "scenemotion-eval-" + sha256_json([p["settings"].digest(), _room_inputs(room), p["checkpoints"],
-                                              room.room_id, p["stats_dir"]])[:24]
+    return digest_key("eval", p["settings"].digest(), _room_inputs(room), p["checkpoints"], room.room_id,
+                      p["stats_dir"])
 
 
 def _part_files(stats_dir: str, name: str, settings: EvalSettings) -> list[Path]:
@@ -68,8 +68,7 @@ def room_part(room: RoomSpec, settings: EvalSettings, stats_dir: str, cache: str
 
 
 @task(name="evaluate-reference", persist_result=True,
-      cache_key_fn=lambda _c, p: "scenemotion-eval-ref-" + sha256_json(
-          [p["settings"].digest(), p["corpus_digest"], p["stats_dir"]])[:24])
+      cache_key_fn=lambda _c, p: digest_key("eval-ref", p["settings"].digest(), p["corpus_digest"], p["stats_dir"]))
 def reference_part(corpus: str, corpus_digest: str, settings: EvalSettings, stats_dir: str, cache: str) -> dict:
     """The corpus' train frames against its test frames: the FD floor of Table 3."""
     part = evaluate_reference(corpus, settings, stats_dir=stats_dir, cache_root=cache)

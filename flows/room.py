@@ -55,18 +55,23 @@ def _error(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
-def record_failure(job: SequenceJob, exc: BaseException) -> None:
+def record_failure(out: str, scene: SceneEntry, actions: Sequence[str], seed: int, n_samples: int,
+                   config: PopulateConfig, exc: BaseException) -> None:
     """The sequence's report says "failed" with the error (its earlier outputs, if any, are kept as they are)."""
-    base = sequence_base(job.scene, job.actions, job.seed, job.n_samples, job.config)
+    base = sequence_base(scene.path, actions, seed, n_samples, config)
     try:
-        write_sequence_report(Path(job.out), job.scene_id, sequence_id(job.actions, job.seed), failed_entry(base, exc),
+        write_sequence_report(Path(out), scene.scene_id, sequence_id(actions, seed), failed_entry(base, exc),
                               merge=False)
     except Exception:  # noqa: BLE001 — the outcome still carries the error; the report cannot be written
         pass
 
 
-def crashed_room(scene: SceneEntry, sequences: Sequence[Sequence[str]], seed: int, error: str) -> dict[str, Any]:
-    """The outcome of a room whose task itself failed (a killed worker, …): every sequence failed with `error`."""
+def crashed_room(scene: SceneEntry, sequences: Sequence[Sequence[str]], n_samples: int, seed: int,
+                 config: PopulateConfig, out: str, error: str) -> dict[str, Any]:
+    """A room whose task itself failed (a killed worker, …): every sequence's report says failed with
+    `error`; returns the room's outcome."""
+    for actions in sequences:
+        record_failure(out, scene, actions, seed, n_samples, config, RuntimeError(error))
     seqs = {sequence_id(tuple(a), seed): {"status": "failed", "error": error, "stages": {}} for a in sequences}
     return {"scene_id": scene.scene_id, "scene": scene.path, "status": "failed", "error": error, "sequences": seqs,
             "seconds": 0.0}
@@ -105,7 +110,7 @@ def run_room(scene: SceneEntry, sequences: Sequence[Sequence[str]], n_samples: i
         except Exception as exc:  # noqa: BLE001 — a failing room never fails the collection
             record.update(status="failed", error=_error(exc), traceback=traceback.format_exc(limit=8))
             outcome.update(status="failed", error=outcome["error"] or f"{job.sequence_id}: {_error(exc)}")
-            record_failure(job, exc)
+            record_failure(job.out, scene, job.actions, job.seed, job.n_samples, job.config, exc)
     outcome["seconds"] = round(time.perf_counter() - t0, 4)
     outcome["worker_peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     return outcome

@@ -7,20 +7,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from prefect import Task, flow
+from prefect import flow
 
 from scenemotion.config import AnchorTrainConfig, CompletionTrainConfig, CorpusConfig, with_overrides
 from scenemotion.planning.train import MapperTrainConfig
+from tasks.common import fresh
 from tasks.train import build_corpus, train_anchors, train_completion, train_mapper
 
 
 def _files(out: str, *models: str) -> list[Path]:
     return [Path(out) / f"{m}{ext}" for m in models for ext in (".pt", ".json")]
-
-
-def fresh(task: Task, *files: Path) -> Task:
-    """`task`, with its cache entry refreshed when a file it made is gone (a cached path must exist)."""
-    return task.with_options(refresh_cache=True) if not all(f.exists() for f in files) else task
 
 
 @flow(name="train-models", log_prints=True)

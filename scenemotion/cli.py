@@ -8,7 +8,6 @@ Commands: `populate` (the whole pipeline), `collection` (many rooms on Dask, thr
 from __future__ import annotations
 
 import functools
-import os
 import sys
 from pathlib import Path
 from typing import Any, Callable, List, Optional
@@ -29,7 +28,9 @@ err_console = Console(stderr=True, soft_wrap=True)
 
 def default_cache_dir() -> str:
     """`$SCENEMOTION_CACHE`, else `~/.cache/scenemotion`."""
-    return os.environ.get("SCENEMOTION_CACHE", str(Path.home() / ".cache" / "scenemotion"))
+    from scenemotion.io.scene_cache import default_cache_root
+
+    return default_cache_root()
 
 
 def _user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:

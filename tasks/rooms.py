@@ -7,12 +7,12 @@ from pathlib import Path
 from prefect import task
 
 from scenemotion.config import DEFAULT_ROOM, RoomConfig
-from scenemotion.digest import sha256_json
+from tasks.common import digest_key
 
 
 @task(name="make-room", persist_result=True, retries=1,
-      cache_key_fn=lambda _c, p: "scenemotion-room-" + sha256_json(
-          [p["kind"], p["seed"], p.get("config", DEFAULT_ROOM).digest(), str(Path(p["out"]).resolve())])[:24])
+      cache_key_fn=lambda _c, p: digest_key("room", p["kind"], p["seed"], p.get("config", DEFAULT_ROOM).digest(),
+                                            str(Path(p["out"]).resolve())))
 def make_room(kind: str, seed: int, out: str, config: RoomConfig = DEFAULT_ROOM) -> str:
     """The room's mesh path (`<out>/<kind>_<seed>.ply`, with its labels and furniture sidecars)."""
     from scenemotion.datasets.rooms import make_room as build

@@ -14,12 +14,13 @@ from prefect import task
 
 from scenemotion.config import AnchorTrainConfig, CompletionTrainConfig, CorpusConfig
 from scenemotion.datasets.corpus.store import read_manifest
-from scenemotion.digest import sha256_file, sha256_json
+from scenemotion.digest import sha256_file
 from scenemotion.planning.train import MapperTrainConfig
+from tasks.common import digest_key
 
 
 def _key(name: str, *parts: Any) -> str:
-    return f"scenemotion-train-{name}-{sha256_json([str(p) for p in parts])[:24]}"
+    return digest_key(f"train-{name}", *[str(p) for p in parts])
 
 
 def _checkpoint(path: Path, **extra: Any) -> dict[str, Any]:

@@ -12,7 +12,9 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
 import uuid
+from pathlib import Path
 from typing import Any
 
 import fsspec
@@ -31,6 +33,11 @@ from scenemotion.io.tensors import json_metadata, tensor_array, tensor_column, w
 FORMAT = "scenemotion.scene-cache/1"
 MANIFEST = "manifest.json"
 _MAP_NAMES = ("ground_z", "surface_z", "clearance")
+
+
+def default_cache_root() -> str:
+    """`$SCENEMOTION_CACHE`, else `~/.cache/scenemotion`: the cache root when none is given."""
+    return os.environ.get("SCENEMOTION_CACHE", str(Path.home() / ".cache" / "scenemotion"))
 
 
 class SceneCache:

@@ -16,6 +16,7 @@ from scenemotion.config import PopulateConfig, _Config
 from scenemotion.digest import sha256_json
 from scenemotion.pipeline.artifacts import stage_key
 from scenemotion.pipeline.models import STAGE_CHECKPOINTS
+from scenemotion.pipeline.populate import sequence_id
 
 #: the stages of a sequence in order; each depends on the one before it
 STAGES = ("preprocess", "anchors", "planning", "completion", "optimisation", "export")
@@ -48,7 +49,7 @@ class SequenceJob:
 
     @property
     def sequence_id(self) -> str:
-        return f"{'-'.join(self.actions)}_seed{int(self.seed)}"
+        return sequence_id(self.actions, self.seed)
 
     def used_checkpoints(self, stage: str) -> dict[str, str]:
         return {m: self.checkpoints[m] for m in STAGE_CHECKPOINTS.get(stage, ()) if m in self.checkpoints}

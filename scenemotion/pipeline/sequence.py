@@ -75,6 +75,11 @@ def _ref(stage: str, key: str, uri: str, seconds: list[float] | float) -> StageR
     return {"stage": stage, "key": key, "uri": uri, "seconds": seconds}
 
 
+def _save(store: StageStore, stage: str, keys: dict[str, str], result: Any, seconds: list[float]) -> StageRef:
+    """Put a stage's per-sample results (with their timings) into the store; the reference tasks pass on."""
+    return _ref(stage, keys[stage], store.put(stage, keys[stage], result, {"seconds": seconds}), seconds)
+
+
 def _reusing(stage: str) -> Callable[[Callable[..., StageRef]], Callable[..., StageRef]]:
     """Skip the stage when its result is already in the stores under its key (marked `reused`): a rerun
     is cheap even when Prefect has no cache record of it (another state folder, a run killed between
@@ -111,8 +116,7 @@ def anchors(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> StageR
     actions = check_actions(job.actions, models.anchors.pose.actions)
     result, seconds = _per_sample(job, lambda k, s: run_anchors(pre, actions, stage_seed(s, "anchors"), job.config,
                                                                 models, job.scene))
-    uri = StageStore(job.store).put("anchors", keys["anchors"], result, {"seconds": seconds})
-    return _ref("anchors", keys["anchors"], uri, seconds)
+    return _save(StageStore(job.store), "anchors", keys, result, seconds)
 
 
 @_reusing("planning")
@@ -123,8 +127,7 @@ def planning(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> Stage
     planner = Planner(pre, job.config.plan, mapper=models.mapper)
     result, seconds = _per_sample(job, lambda k, s: run_planning(planner, anchors_[k], stage_seed(s, "planning"),
                                                                  job.config))
-    uri = store.put("planning", keys["planning"], result, {"seconds": seconds})
-    return _ref("planning", keys["planning"], uri, seconds)
+    return _save(store, "planning", keys, result, seconds)
 
 
 @_reusing("completion")
@@ -137,8 +140,7 @@ def completion(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> Sta
     result, seconds = _per_sample(job, lambda k, s: run_completion(pre, anchors_[k], paths[k],
                                                                    stage_seed(s, "completion"), job.config, models,
                                                                    surface))
-    uri = store.put("completion", keys["completion"], result, {"seconds": seconds})
-    return _ref("completion", keys["completion"], uri, seconds)
+    return _save(store, "completion", keys, result, seconds)
 
 
 @_reusing("optimisation")
@@ -148,8 +150,7 @@ def optimisation(job: SequenceJob, keys: dict[str, str], scene_sha256: str) -> S
     motions, _ = store.get("completion", keys["completion"])
     sdf = TorchSDF(pre.sdf)
     result, seconds = _per_sample(job, lambda k, s: run_optimisation(pre, motions[k], job.config, models, sdf))
-    uri = store.put("optimisation", keys["optimisation"], result, {"seconds": seconds})
-    return _ref("optimisation", keys["optimisation"], uri, seconds)
+    return _save(store, "optimisation", keys, result, seconds)
 
 
 @_reusing("export")
