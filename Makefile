@@ -9,7 +9,7 @@ OUT    ?= out
 
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: setup demo test test-slow test-all bench bench-collection evaluate evaluate-quick rooms corpus train clean
+.PHONY: setup demo test test-slow test-all test-order bench bench-collection evaluate evaluate-quick rooms corpus train clean
 
 setup: $(STAMP)
 
@@ -34,6 +34,11 @@ test-slow: setup
 
 test-all: setup
 	$(PY) -m pytest -m "slow or not slow"
+
+# the tests whose modules share fixtures (servers, clusters, populated rooms), in reversed order: each test
+# owns its outputs, so the order must not matter
+test-order: setup
+	$(PY) -m pytest --reverse tests/test_orchestration.py tests/test_populate.py tests/test_jobs.py
 
 bench: setup
 	$(PY) benchmarks/preprocess.py --repeat 2

@@ -24,6 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from measure import median_ms  # noqa: E402
+
 from scenemotion.body import load_body, pose_code  # noqa: E402
 from scenemotion.body.anny_body import RIG, TOPOLOGIES  # noqa: E402
 from scenemotion.body.build import repo_anny_cache  # noqa: E402

@@ -22,8 +22,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from scenemotion.evaluation import (EvalSettings, aggregate, corpus_rooms, evaluate_reference,  # noqa: E402
-                                    evaluate_room, load_eval_models)
+from scenemotion.evaluation import (  # noqa: E402
+    EvalSettings,
+    aggregate,
+    corpus_rooms,
+    evaluate_reference,
+    evaluate_room,
+    load_eval_models,
+)
 from scenemotion.evaluation.report import table3_markdown, timings_markdown  # noqa: E402
 
 

@@ -32,13 +32,15 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
 from measure import median_ms, peak_rss_mb  # noqa: E402
-from conftest import box, shell, write  # noqa: E402
+
 from scenemotion.body import load_body, pose_code  # noqa: E402
 from scenemotion.config import MotionOptimConfig  # noqa: E402
 from scenemotion.datasets.corpus.gait import GaitStyle, RigGeometry, walk  # noqa: E402
 from scenemotion.geometry.preprocess import preprocess_scene  # noqa: E402
 from scenemotion.geometry.sdf_torch import TorchSDF  # noqa: E402
 from scenemotion.optimize import foot_skate_m, optimization_vertex_ids, optimize_motion, penetration_stats  # noqa: E402
+
+from conftest import box, shell, write  # noqa: E402
 
 FPS = 30.0
 

@@ -33,8 +33,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from scenemotion.config import DEFAULT_PLAN, DEFAULT_PREPROCESS  # noqa: E402
 from scenemotion.datasets.corpus.paths import grid_graph  # noqa: E402
-from scenemotion.evaluation import EvalSettings, RoomSpec, corpus_rooms, load_eval_models  # noqa: E402
-from scenemotion.evaluation import paths_table  # noqa: E402
+from scenemotion.evaluation import (  # noqa: E402
+    EvalSettings,
+    RoomSpec,
+    corpus_rooms,
+    load_eval_models,
+    paths_table,  # noqa: E402
+)
 from scenemotion.evaluation.paths_table import PathMethod, default_methods, path_table_room, query_pairs  # noqa: E402
 from scenemotion.evaluation.report import table2_markdown  # noqa: E402
 from scenemotion.evaluation.rooms import load_room  # noqa: E402

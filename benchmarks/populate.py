@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from measure import peak_rss_mb  # noqa: E402
+
 from scenemotion.config import DEFAULT_POPULATE  # noqa: E402
 from scenemotion.pipeline import load_pipeline_models, populate  # noqa: E402
 

@@ -7,20 +7,17 @@ scheduled run whose inputs did not change finds every stage cached and rewrites 
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
 from prefect import flow
 from prefect.states import State
 
-from flows.collection import final_state, parse_sequences, populate_config, populate_rooms
+from flows.common import collection_request, fan_out, final_state, populate_config
 from flows.runtime import dask_runner
-from scenemotion.geometry.scene import scene_digest
-from scenemotion.pipeline.artifacts import local_copy
-from scenemotion.pipeline.collection import discover_scenes
 from scenemotion.pipeline.dataset import dataset_version, write_manifest
-from scenemotion.pipeline.models import checkpoint_digests
-from tasks import state_dir
+from scenemotion.pipeline.runner import with_scene_digest
 from tasks.common import fresh
 from tasks.rooms import make_room
 
@@ -41,16 +38,18 @@ def generate_dataset(root: str = "datasets", name: str = "scenemotion", scenes: 
                                                                                      str(base / "rooms"))
                    for i, k in enumerate(kinds)]
         scenes = [f.result() for f in futures]
-    cfg = populate_config(config, checkpoints)
-    entries = discover_scenes(scenes, up=up)
-    scratch = state_dir() / "scratch"
-    inputs = {"scenes": [{"id": e.scene_id, "path": e.path, "up": e.up,
-                          "sha256": scene_digest(local_copy(e.path, scratch))} for e in entries],
-              "actions": [list(a) for a in parse_sequences(actions)], "samples": samples, "seed": seed,
-              "config": cfg.to_dict(), "config_digest": cfg.digest(), "checkpoints": checkpoint_digests(cfg)}
+    request = collection_request(scenes, actions, samples, seed, str(base), cache, populate_config(config, checkpoints),
+                                 up)
+    room_jobs = [with_scene_digest(r) for r in request.rooms()]  # each scene's sha256 once: version and stage keys
+    inputs = {"scenes": [{"id": r.scene_id, "path": r.scene, "up": r.config.preprocess.up, "sha256": r.scene_sha256}
+                         for r in room_jobs],
+              "actions": [list(a) for a in request.sequences], "samples": samples, "seed": seed,
+              "config": request.config.to_dict(), "config_digest": request.config.digest(),
+              "checkpoints": request.checkpoints}
     version = dataset_version({k: v for k, v in inputs.items() if k != "config"})
     out = base / version
-    summary = populate_rooms(entries, actions, samples, seed, str(out), cache, cfg, up)
+    request = dataclasses.replace(request, out=str(out))
+    summary = fan_out(request, [dataclasses.replace(r, out=str(out)) for r in room_jobs])
     manifest = write_manifest(out, name, version, inputs)
     print(f"dataset {name} {version}: {manifest['counts']} → {out}")
     return final_state(summary)

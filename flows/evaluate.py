@@ -6,24 +6,21 @@ results.json and the others are pooled; the flow then ends Failed saying how man
 
 from __future__ import annotations
 
-import dataclasses
 import time
 import traceback
 from pathlib import Path
 from typing import Any, Callable
 
-from prefect import flow, task
+from prefect import flow
 from prefect.states import Completed, Failed, State
 
-from flows.collection import default_cache, start_workers
+from flows.common import start_workers
 from flows.runtime import ApiServer, dask_runner, run_on_dask
-from scenemotion.geometry.scene import scene_digest
 from scenemotion.digest import sha256_file
-from scenemotion.evaluation import EvalSettings, RoomSpec, aggregate, evaluate_reference, evaluate_room, \
-    resolve_rooms, write_results
-from scenemotion.evaluation.report import write_part
-from scenemotion.pipeline.models import checkpoint_digests
-from tasks.common import digest_key, fresh
+from scenemotion.evaluation import EvalSettings, aggregate, resolve_rooms, write_results
+from scenemotion.geometry.cache import default_cache_root
+from tasks.common import fresh
+from tasks.evaluate import models_used, part_files, reference_part, room_part
 
 
 def eval_settings(quick: bool = False, samples: int | None = None, checkpoints: str | None = None,
@@ -33,47 +30,6 @@ def eval_settings(quick: bool = False, samples: int | None = None, checkpoints: 
     if samples is not None:
         settings = settings.with_samples(samples)
     return settings.with_checkpoints(checkpoints) if checkpoints else settings
-
-
-def _models_used(settings: EvalSettings) -> dict[str, str]:
-    return checkpoint_digests(dataclasses.replace(settings.pipeline, plan_method="neural", completion_method="ours"))
-
-
-def _room_inputs(room: RoomSpec) -> list[str | None]:
-    """Digests of everything a room's part reads: mesh + labels sidecar, furniture layout, its corpus."""
-    furniture = sha256_file(room.furniture) if room.furniture and Path(room.furniture).is_file() else None
-    corpus = Path(room.corpus) / "manifest.json" if room.corpus else None
-    return [scene_digest(room.mesh), furniture, sha256_file(corpus) if corpus and corpus.is_file() else None]
-
-
-def _part_key(_ctx: Any, p: dict[str, Any]) -> str:
-    room: RoomSpec = p["room"]
-    return digest_key("eval", p["settings"].digest(), _room_inputs(room), p["checkpoints"], room.room_id,
-                      p["stats_dir"])
-
-
-def _part_files(stats_dir: str, name: str, settings: EvalSettings) -> list[Path]:
-    """The files a cached part refers to (its statistics exist only when Table 3 is measured)."""
-    return [Path(stats_dir) / f"{name}.part.json"] + \
-        ([Path(stats_dir) / f"{name}.stats.npz"] if "motion" in settings.tables else [])
-
-
-@task(name="evaluate-room", task_run_name="evaluate-{room.room_id}", persist_result=True, cache_key_fn=_part_key)
-def room_part(room: RoomSpec, settings: EvalSettings, stats_dir: str, cache: str,
-              checkpoints: dict[str, str]) -> dict[str, Any]:
-    """One room's part of every table (and its statistics file in `stats_dir`)."""
-    part = evaluate_room(room, settings, stats_dir=stats_dir, cache_root=cache)
-    write_part(part, Path(stats_dir) / f"{room.room_id}.part.json")
-    return part
-
-
-@task(name="evaluate-reference", persist_result=True,
-      cache_key_fn=lambda _c, p: digest_key("eval-ref", p["settings"].digest(), p["corpus_digest"], p["stats_dir"]))
-def reference_part(corpus: str, corpus_digest: str, settings: EvalSettings, stats_dir: str, cache: str) -> dict:
-    """The corpus' train frames against its test frames: the FD floor of Table 3."""
-    part = evaluate_reference(corpus, settings, stats_dir=stats_dir, cache_root=cache)
-    write_part(part, Path(stats_dir) / "reference.part.json")
-    return part
 
 
 def _safe(fn: Callable[[], dict[str, Any]]) -> tuple[dict[str, Any] | None, str | None]:
@@ -91,17 +47,17 @@ def evaluate(rooms: str = "test", corpus: str = "corpus", out: str = "eval", sam
     specs = resolve_rooms(rooms, corpus)
     out_dir = Path(out).resolve()
     stats_dir = str(out_dir / "rooms")
-    cache = cache or default_cache()
+    cache = cache or default_cache_root()
     startup = start_workers()
     t0 = time.perf_counter()
-    digests = _models_used(settings)
-    futures = [fresh(room_part, *_part_files(stats_dir, r.room_id, settings)).submit(r, settings, stats_dir, cache, digests)
+    digests = models_used(settings)
+    futures = [fresh(room_part, *part_files(stats_dir, r.room_id, settings)).submit(r, settings, stats_dir, cache, digests)
                for r in specs]
     corpora = sorted({r.corpus for r in specs if r.corpus})
     ref = None
     if corpora and "motion" in settings.tables:
         manifest = Path(corpora[0]) / "manifest.json"
-        ref = fresh(reference_part, *_part_files(stats_dir, "reference", settings)).submit(
+        ref = fresh(reference_part, *part_files(stats_dir, "reference", settings)).submit(
             corpora[0], sha256_file(manifest), settings, stats_dir, cache)
     parts, failed = [], {}
     for room, fut in zip(specs, futures):

@@ -3,18 +3,15 @@ observable in Prefect). Runs on the default task runner and Prefect's ephemeral 
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 from prefect import flow
 from prefect.states import Completed, Failed, State
 
-from flows.collection import default_cache, parse_sequences, populate_config
-from flows.room import run_room
+from flows.common import collection_request, populate_config
 from scenemotion.errors import ConfigError
-from scenemotion.pipeline.collection import discover_scenes
-from scenemotion.pipeline.models import checkpoint_digests
-from tasks import state_dir
+from scenemotion.pipeline.runner import run_room
+from tasks.room import call_stage_task
 
 
 @flow(name="populate-scene", log_prints=True)
@@ -22,12 +19,10 @@ def populate_scene(scene: str, actions: list[str] = ["sit,lie,stand"], samples: 
                    seed: int = 0, out: str = "out", cache: str | None = None, config: dict[str, Any] | None = None,
                    checkpoints: str | None = None, up: str = "z") -> State:
     """Populate one scene file with every action sequence; Completed with the room's outcome, or Failed."""
-    entries = discover_scenes([scene], up=up)
-    if len(entries) != 1:
-        raise ConfigError(f"populate_scene: {scene!r} names {len(entries)} scenes; use populate_collection")
-    cfg = populate_config(config, checkpoints)
-    outcome = run_room(entries[0], parse_sequences(actions), samples, seed, cfg, cache or default_cache(),
-                       str(Path(out).resolve()), str(state_dir() / "scratch"), checkpoint_digests(cfg))
+    request = collection_request([scene], actions, samples, seed, out, cache, populate_config(config, checkpoints), up)
+    if len(request.scenes) != 1:
+        raise ConfigError(f"populate_scene: {scene!r} names {len(request.scenes)} scenes; use populate_collection")
+    outcome = run_room(request.rooms()[0], call_stage_task).to_dict()
     if outcome["status"] != "ok":
-        return Failed(message=f"{entries[0].scene_id} failed: {outcome['error']}", data=outcome)
-    return Completed(message=f"{entries[0].scene_id} populated", data=outcome)
+        return Failed(message=f"{outcome['scene_id']} failed: {outcome['error']}", data=outcome)
+    return Completed(message=f"{outcome['scene_id']} populated", data=outcome)

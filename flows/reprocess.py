@@ -1,6 +1,6 @@
 """`reprocess_after_retraining`: rerun a collection with new checkpoints; only what changed is recomputed.
 
-A stage's cache key holds the sha256 of every checkpoint it reads (`scenemotion.pipeline.jobs`), so
+A stage's cache key holds the sha256 of every checkpoint it reads (`scenemotion.ids.stage_keys`), so
 with a new Neural Mapper preprocessing and anchors are cache hits while planning, completion,
 optimisation and export run again. `<out>/reprocess.json` lists the changed models and, per room and
 sequence, which stages were reused and which were recomputed.
@@ -15,10 +15,9 @@ from typing import Any, Callable, Sequence
 from prefect import flow
 from prefect.states import State
 
-from flows.collection import final_state, populate_config, populate_rooms, read_summary
+from flows.common import collection_request, fan_out, final_state, populate_config, read_summary
 from flows.runtime import ApiServer, dask_runner, run_on_dask
 from scenemotion.io.atomic import write_json_atomic
-from scenemotion.pipeline.models import checkpoint_digests
 
 REPROCESS_FORMAT = "scenemotion.reprocess/1"
 
@@ -57,10 +56,10 @@ def reprocess_after_retraining(scenes: list[str], checkpoints: str,
                                seed: int = 0, out: str = "out", cache: str | None = None,
                                config: dict[str, Any] | None = None, up: str = "z") -> State:
     """Repopulate `scenes` into `out` with the checkpoints in `checkpoints`, reusing every unaffected stage."""
-    cfg = populate_config(config, checkpoints)
+    request = collection_request(scenes, actions, samples, seed, out, cache, populate_config(config, checkpoints), up)
     previous = recorded_checkpoints(Path(out))
-    summary = populate_rooms(scenes, actions, samples, seed, out, None if cache is None else cache, cfg, up)
-    report = reuse_report(summary, previous, checkpoint_digests(cfg))
+    summary = fan_out(request)
+    report = reuse_report(summary, previous, request.checkpoints)
     write_json_atomic(Path(out).resolve() / "reprocess.json", report)
     print(f"changed models {report['changed_models']}; reused {report['reused']}; recomputed {report['recomputed']}")
     return final_state(summary)

@@ -22,9 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from tasks import state_dir
-
 from scenemotion.errors import ScenemotionError
+from tasks import state_dir
 
 #: environment of every Dask worker process: one BLAS/OpenMP thread each (the cores are the workers')
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}

@@ -24,7 +24,7 @@ def pin_process(core: int) -> None:
 
 def dask_setup(worker: Any) -> None:
     """Called by Dask in each worker process when it starts."""
-    import flows.room  # noqa: F401  (the library, torch and the stage tasks, imported once per worker)
+    import tasks.room  # noqa: F401  (the library, torch and the stage tasks, imported once per worker)
 
     if os.environ.get("SCENEMOTION_PIN_WORKERS") == "1" and hasattr(os, "sched_setaffinity"):
         cores = sorted(os.sched_getaffinity(0))

@@ -7,10 +7,11 @@ Commands: `populate` (the whole pipeline), `collection` (many rooms on Dask, thr
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import sys
 from pathlib import Path
-from typing import Any, Callable, List, Optional
+from typing import Any, Callable, Iterator, List, Optional
 
 import typer
 from rich.console import Console
@@ -26,11 +27,17 @@ console = Console(soft_wrap=True)
 err_console = Console(stderr=True, soft_wrap=True)
 
 
-def default_cache_dir() -> str:
-    """`$SCENEMOTION_CACHE`, else `~/.cache/scenemotion`."""
-    from scenemotion.io.scene_cache import default_cache_root
+def _cache_root(value: str | None) -> str:
+    """The `--cache` value, else `$SCENEMOTION_CACHE`, else `~/.cache/scenemotion`."""
+    from scenemotion.geometry.cache import default_cache_root
 
-    return default_cache_root()
+    return value or default_cache_root()
+
+
+def cache_option(help_text: str = "Scene cache root: a folder or an fsspec URI (default $SCENEMOTION_CACHE, "
+                                  "else ~/.cache/scenemotion).") -> Any:
+    """The `--cache` option of every command that preprocesses scenes; its value is never empty."""
+    return typer.Option(None, "--cache", help=help_text, callback=_cache_root)
 
 
 def _user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -52,15 +59,13 @@ def _user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
 def preprocess(
     scenes: List[Path] = typer.Argument(..., help="Scene meshes (PLY/OBJ/GLB/OFF)."),
     up: str = typer.Option("z", "--up", help="Up axis of the input files: z or y."),
-    cache: str = typer.Option(None, "--cache", help="Cache root: a folder or an fsspec URI. "
-                              "Default $SCENEMOTION_CACHE or ~/.cache/scenemotion."),
+    cache: str = cache_option(),
     voxel: float = typer.Option(DEFAULT_PREPROCESS.voxel_m, "--voxel", help="SDF voxel size in metres."),
 ) -> None:
     """Preprocess scenes into the cache: SDF grid, floor and walkability maps, BPS features."""
     from scenemotion.geometry.preprocess import STEPS, preprocess_scene
 
     config = DEFAULT_PREPROCESS.replace(up=_up_axis(up), voxel_m=voxel)
-    cache_root = cache or default_cache_dir()
     for scene in scenes:
         with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn(),
                       console=err_console, transient=True, disable=not err_console.is_terminal) as progress:
@@ -69,7 +74,7 @@ def preprocess(
             def on_step(step: str) -> None:
                 progress.update(task, description=f"{scene.name}: {step}", completed=STEPS.index(step))
 
-            result = preprocess_scene(scene, config, cache_root=cache_root, on_step=on_step)
+            result = preprocess_scene(scene, config, cache_root=cache, on_step=on_step)
         _print_preprocess(scene, result)
 
 
@@ -169,25 +174,25 @@ def anchors_command(
     no_refiner: bool = typer.Option(False, "--no-refiner", help="Skip the Place Refiner (R)."),
     no_optimize: bool = typer.Option(False, "--no-optimize", help="Skip the L-BFGS anchor optimisation."),
     up: str = typer.Option("z", "--up", help="Up axis of the input file: z or y."),
-    cache: str = typer.Option(None, "--cache", help="Scene cache root (default $SCENEMOTION_CACHE)."),
+    cache: str = cache_option(),
 ) -> None:
     """Stage 1: sample human-scene interaction anchors for ACTIONS in SCENE (pose CVAE, placement, R, L-BFGS)."""
     import numpy as np
 
     from scenemotion.anchors import check_actions, load_models, sample_anchors
-    from scenemotion.anchors.plot import plot_anchors
     from scenemotion.config import DEFAULT_ANCHORS
     from scenemotion.geometry.preprocess import preprocess_scene
+    from scenemotion.render.anchors import plot_anchors
 
     config = DEFAULT_ANCHORS.replace(refiner=not no_refiner, optimize=not no_optimize,
                                      **({"checkpoint_dir": str(checkpoints)} if checkpoints else {}))
     models = load_models(config.checkpoint_dir, refiner=config.refiner)
     wanted = check_actions([a for a in actions.split(",") if a.strip()], models.pose.actions)
-    pre = preprocess_scene(scene, DEFAULT_PREPROCESS.replace(up=_up_axis(up)), cache_root=cache or default_cache_dir())
+    pre = preprocess_scene(scene, DEFAULT_PREPROCESS.replace(up=_up_axis(up)), cache_root=cache)
     result = sample_anchors(pre, wanted, samples, seed, config,
                             models=models, scene_name=str(scene))
     npz, js = result.save(out)
-    png = plot_anchors(pre, result, out / "anchors.png", title=f"{scene.name}: {actions} (seed {seed})")
+    png = plot_anchors(pre, result.actions, result.joints, result.transl, result.yaw, out / "anchors.png", title=f"{scene.name}: {actions} (seed {seed})")
     for k in range(result.n_samples):
         for i, a in enumerate(result.actions):
             t = result.transl[k, i]
@@ -211,24 +216,24 @@ def plan_command(
     checkpoints: Path = typer.Option(None, "--checkpoints", help="Folder of neural_mapper.pt "
                                      "(default data/checkpoints)."),
     up: str = typer.Option("z", "--up", help="Up axis of the input file: z or y."),
-    cache: str = typer.Option(None, "--cache", help="Scene cache root (default $SCENEMOTION_CACHE)."),
+    cache: str = cache_option(),
 ) -> None:
     """Stage 2: sample K obstacle-free paths from --from to --to in SCENE (A* + Neural Mapper or a baseline)."""
     from scenemotion.config import DEFAULT_PLAN
     from scenemotion.geometry.preprocess import preprocess_scene
     from scenemotion.planning.plan import Planner, save_paths
-    from scenemotion.planning.plot import plot_paths
+    from scenemotion.render.paths import plot_paths
 
     config = DEFAULT_PLAN.replace(**({"checkpoint_dir": str(checkpoints)} if checkpoints else {}))
     s, g = _xy(start, "--from"), _xy(goal, "--to")
     regions = [_floats(a, "--avoid", 4) for a in avoid]
-    pre = preprocess_scene(scene, DEFAULT_PREPROCESS.replace(up=_up_axis(up)), cache_root=cache or default_cache_dir())
+    pre = preprocess_scene(scene, DEFAULT_PREPROCESS.replace(up=_up_axis(up)), cache_root=cache)
     planner = Planner(pre, config, regions)
     result = planner.plan(s, g, paths, seed, method)
     npz, js = save_paths(result, out, {"scene": str(scene), "from": s, "to": g, "method": method, "seed": seed,
                                        "avoid": regions, "config_digest": config.digest(),
                                        "mapper_sha256": planner.mapper_sha256})
-    png = plot_paths(pre, result, out / "paths.png", title=f"{scene.name}: {method}, {paths} paths (seed {seed})",
+    png = plot_paths(pre, [p.xy for p in result], out / "paths.png", title=f"{scene.name}: {method}, {paths} paths (seed {seed})",
                      avoid_mask=planner.avoid_mask)
     for k, p in enumerate(result):
         console.print(f"path {k}  {p.length_m:5.2f} m  {len(p.xy)} samples")
@@ -243,7 +248,7 @@ def populate_command(
     samples: int = typer.Option(1, "--samples", help="Independent samples K (people) of the sequence."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
     out: Path = typer.Option(Path("out"), "--out", help="Output folder (see README: Outputs of populate)."),
-    cache: str = typer.Option(None, "--cache", help="Scene cache root (default $SCENEMOTION_CACHE)."),
+    cache: str = cache_option(),
     no_optimize: bool = typer.Option(False, "--no-optimize", help="Skip the motion optimisation."),
     export_vertices: bool = typer.Option(False, "--export-vertices", help="Also store body vertices and faces."),
     up: str = typer.Option("z", "--up", help="Up axis of the input file: z or y."),
@@ -271,7 +276,7 @@ def populate_command(
     def on_stage(stage: str, k: int) -> None:
         console.print(f"[dim]{time.perf_counter() - t0:6.1f} s[/]  sample {k}: {stage}")
 
-    result = populate(scene, wanted, samples, seed, config, out=out, cache_root=cache or default_cache_dir(),
+    result = populate(scene, wanted, samples, seed, config, out=out, cache_root=cache,
                       on_stage=on_stage)
     for r in result.samples:
         m = r.metrics
@@ -291,7 +296,7 @@ def evaluate_command(
                                 "paths per start/goal pair, motions per anchor pair (default 100 / 50 / 10)."),
     out: Path = typer.Option(Path("eval"), "--out", help="Output folder: results.json, RESULTS.md, plots/, rooms/."),
     quick: bool = typer.Option(False, "--quick", help="Smoke run (CI): a few samples per table; numbers not firm."),
-    cache: str = typer.Option(None, "--cache", help="Scene cache root (default $SCENEMOTION_CACHE)."),
+    cache: str = cache_option(),
     checkpoints: Path = typer.Option(None, "--checkpoints", help="Folder of all checkpoints (default data/checkpoints)."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
     workers: int = typer.Option(0, "--workers", help="Fan the rooms out on a local Dask cluster of N workers "
@@ -303,9 +308,10 @@ def evaluate_command(
     import time
 
     if workers or dask_address:
-        run_evaluate = _orchestration("flows.evaluate").run_evaluate
+        with _orchestration():
+            from flows.evaluate import run_evaluate
         state = run_evaluate(workers or None, dask_address, rooms=rooms, corpus=str(corpus), out=str(out),
-                             samples=samples, quick=quick, cache=cache or default_cache_dir(),
+                             samples=samples, quick=quick, cache=cache,
                              checkpoints=str(checkpoints) if checkpoints else None, seed=seed,
                              on_server=lambda s: console.print(f"Prefect UI {s.ui}"))
         console.print(f"results    {out / 'results.json'}\n           {out / 'RESULTS.md'}\n{state.message}")
@@ -330,7 +336,7 @@ def evaluate_command(
         (["--samples", str(samples)] if samples is not None else []) + (["--quick"] if quick else []) + \
         (["--checkpoints", str(checkpoints)] if checkpoints else [])
     command = "scenemotion evaluate " + " ".join(shlex.quote(a) for a in flags)
-    results = run_evaluation(specs, settings, out, cache_root=cache or default_cache_dir(), command=command,
+    results = run_evaluation(specs, settings, out, cache_root=cache, command=command,
                              on_progress=say)
     console.print(f"results    {out / 'results.json'}\n           {out / 'RESULTS.md'}\nplots      {out / 'plots'}")
     console.print(f"time       {results['total_wall_s']:.1f} s")
@@ -349,8 +355,8 @@ def collection_command(
     dask_address: str = typer.Option(None, "--dask-address", help="Scheduler of an existing Dask cluster "
                                      "(tcp://host:8786) instead of a local one."),
     out: Path = typer.Option(Path("out"), "--out", help="Output folder (as populate's, one folder per room)."),
-    cache: str = typer.Option(None, "--cache", help="Scene cache and stage results: a folder or fsspec URI every "
-                              "worker reaches (default $SCENEMOTION_CACHE)."),
+    cache: str = cache_option("Scene cache and stage results: a folder or fsspec URI every worker reaches "
+                              "(default $SCENEMOTION_CACHE, else ~/.cache/scenemotion)."),
     checkpoints: Path = typer.Option(None, "--checkpoints", help="Folder of all checkpoints (default data/checkpoints)."),
     up: str = typer.Option("z", "--up", help="Up axis of the input files: z or y."),
     no_optimize: bool = typer.Option(False, "--no-optimize", help="Skip the motion optimisation."),
@@ -360,11 +366,12 @@ def collection_command(
                                      "running (its UI stays up; the next run reuses it)."),
 ) -> None:
     """Populate many rooms on Dask workers, one room per unit of work, cached and resumable (Prefect)."""
-    from scenemotion.pipeline.jobs import STAGES as STAGE_ORDER
+    from scenemotion.ids import STAGES as STAGE_ORDER
 
-    run_collection = _orchestration("flows.collection").run_collection
+    with _orchestration():
+        from flows.collection import run_collection
     overrides = {"optimize": not no_optimize, "preview": not no_preview, "glb": not no_glb}
-    state, summary = run_collection(scenes, actions, samples, seed, str(out), cache or default_cache_dir(), workers,
+    state, summary = run_collection(scenes, actions, samples, seed, str(out), cache, workers,
                                     dask_address, overrides, str(checkpoints) if checkpoints else None, _up_axis(up),
                                     keep_server, on_server=lambda s: console.print(f"Prefect UI {s.ui}"))
     stages = summary.get("stages", {})
@@ -377,12 +384,14 @@ def collection_command(
         raise typer.Exit(1)
 
 
-def _orchestration(module: str) -> Any:
-    """Import a flows module, or say which extra to install when Prefect / Dask are missing."""
-    import importlib
+@contextlib.contextmanager
+def _orchestration() -> Iterator[None]:
+    """Around importing a flows module: say which extra to install when Prefect / Dask are missing.
 
+    The CLI is the one place in `scenemotion` that imports `flows` (lazily, inside the commands that run
+    them); the library itself never imports tasks, flows or Prefect."""
     try:
-        return importlib.import_module(module)
+        yield
     except ModuleNotFoundError as exc:
         if exc.name and exc.name.split(".")[0] in ("prefect", "prefect_dask", "dask", "distributed"):
             raise ScenemotionError(f"this command needs Prefect and Dask ({exc.name} is missing); install them "

@@ -50,7 +50,7 @@ class PreprocessConfig(_Config):
     step_m: float = 0.1  #: the cylinder starts this far above the floor (thresholds, rugs)
     floor_tolerance_m: float = 0.05  #: ground within this of the floor level counts as floor
     surface_top_m: float = 1.6  #: the surface-height map looks down from this height above the floor
-    bps_points: int = 1024  #: basis points per BPS feature (the paper uses 10^4; see README)
+    bps_points: int = 1024  #: basis points per BPS feature (the paper uses 10^4; see docs/design.md, "Preprocessing")
     bps_stride_m: float = 0.2  #: BPS features at every cell of this stride that has ground below
     bps_radius_m: float = 1.0  #: half-edge of the 2 x 2 x 2 m crop, mapped onto the unit sphere
     bps_center_height_m: float = 1.0  #: crop centre above the floor
@@ -187,7 +187,7 @@ class AnchorConfig(_Config):
     refiner: bool = True  #: the paper's R (Place Refiner offsets)
     optimize: bool = True  #: L-BFGS anchor optimisation
     opt_iterations: int = 10  #: L-BFGS iterations (paper: 10)
-    opt_lr: float = 1.0  #: L-BFGS initial step (strong-Wolfe line search; paper: 1e-3, see README)
+    opt_lr: float = 1.0  #: L-BFGS initial step (strong-Wolfe line search; paper: 1e-3, see docs/design.md)
     w_opt_contact: float = 1.0
     w_opt_penetration: float = 40.0
     w_opt_pose_reg: float = 0.05
@@ -232,7 +232,8 @@ class PlanConfig(_Config):
     vector shared by all cells ("shared"), or absent ("standard").
     """
 
-    lam: float = 3.0  #: λ, weight of the feasibility term per edge, in cell lengths (chosen on Table 2, README)
+    #: λ, weight of the feasibility term per edge, in cell lengths (chosen on Table 2, docs/results.md)
+    lam: float = 3.0
     corner_cutting: bool = False  #: allow a diagonal step past a blocked orthogonal neighbour
     snap_max_m: float = 1.0  #: an anchor off the walkable grid connects to a walkable cell at most this far
     avoid_margin_m: float = 0.2  #: avoid-regions grow by this (the body radius) before masking cells
@@ -384,7 +385,8 @@ class CompletionTrainConfig(_Config):
 
     Clip length, scene points and context box come from `CompletionConfig` (frames, scene_points,
     context_half_m). Architecture: width 256 and a 32-d latent as in the paper, `layers` Transformer
-    layers per encoder / decoder (paper: 8) over tokens of `patch` frames each (see README).
+    layers per encoder / decoder (paper: 8) over tokens of `patch` frames each
+    (see docs/design.md, "Stage 3: completion").
     """
 
     clip_stride: int = 10  #: frames from one clip's start to the next within a sequence

@@ -1,6 +1,6 @@
 """Content digests used as cache keys: sha256 of file bytes and of canonical JSON.
 
-Cache keys are built from these, never from hashing arrays or tensors (see DESIGN.md, Orchestration).
+Cache keys are built from these, never from hashing arrays or tensors (see docs/design.md, "Orchestration").
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Prefect tasks, one module per stage, each a thin wrapper over a library function with its cache key and retries.
+"""Prefect tasks: the six stage tasks (`stages`), the room task (`room`), training, rooms and evaluation tasks,
+each a thin wrapper over a library function with its cache key and retries.
 
 Importing this package sets Prefect's defaults for scenemotion before Prefect is imported: its home
 inside the project's state folder (`$SCENEMOTION_STATE`, default `./.scenemotion`) and no analytics.

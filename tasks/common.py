@@ -1,9 +1,9 @@
-"""What every stage task shares: the cache key from content digests, the retry rule, result persistence."""
+"""What every task shares: cache keys from content digests, the stale-file refresh, the retry rule."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from prefect.tasks import Task
 
@@ -21,18 +21,6 @@ def fresh(task: Task, *files: Path) -> Task:
     return task.with_options(refresh_cache=True) if not all(f.exists() for f in files) else task
 
 
-def stage_cache_key(stage: str) -> Callable[[Any, dict[str, Any]], str]:
-    """Cache key of `stage`: its content key (`scenemotion.pipeline.jobs.stage_keys`) and the stores it
-    writes to — never a hash of arrays or of the task's inputs, which Prefect would compute per run."""
-
-    def key(_context: Any, parameters: dict[str, Any]) -> str:
-        job = parameters["job"]
-        stores = sha256_json([job.store, job.cache])[:8]
-        return f"scenemotion-{stage}-{parameters['keys'][stage]}-{stores}"
-
-    return key
-
-
 def transient_only(_task: Task, _task_run: Any, state: Any) -> bool:
     """Retry only what a retry can fix: I/O and worker trouble, not bad input (a ScenemotionError)."""
     try:
@@ -40,14 +28,3 @@ def transient_only(_task: Task, _task_run: Any, state: Any) -> bool:
     except Exception:  # the result itself could not be read: retrying is worth it
         return True
     return not isinstance(exc, ScenemotionError)
-
-
-def stage_options(stage: str, retries: int = 1) -> dict[str, Any]:
-    """Keyword arguments of `@task` for a stage task."""
-    return dict(name=stage, cache_key_fn=stage_cache_key(stage), persist_result=True, retries=retries,
-                retry_delay_seconds=2, retry_condition_fn=transient_only)
-
-
-def stage_task(stage: str, fn: Callable[..., Any], retries: int = 1) -> Task:
-    """`fn(job, keys, scene_sha256)` of `scenemotion.pipeline.sequence` as a cached, retried Prefect task."""
-    return Task(fn, **stage_options(stage, retries))

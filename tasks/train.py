@@ -13,8 +13,8 @@ from typing import Any
 from prefect import task
 
 from scenemotion.config import AnchorTrainConfig, CompletionTrainConfig, CorpusConfig
-from scenemotion.datasets.corpus.store import read_manifest
 from scenemotion.digest import sha256_file
+from scenemotion.io.corpus import read_manifest
 from scenemotion.planning.train import MapperTrainConfig
 from tasks.common import digest_key
 

@@ -90,6 +90,14 @@ def analytic_box_sdf(points: np.ndarray, center, size) -> np.ndarray:
     return outside + inside
 
 
+@pytest.fixture(scope="session")
+def body():
+    """The low-resolution Anny body every stage poses (loaded once per test session; tests only read it)."""
+    from scenemotion.body import load_body
+
+    return load_body("anny", "lowres")
+
+
 @pytest.fixture(scope="module")
 def prefect_server():
     """A real local Prefect server, started the way `scenemotion collection` starts one, for one test module."""

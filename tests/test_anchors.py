@@ -12,20 +12,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import box, shell, table, write
 
 from scenemotion.anchors import ANCHOR_ACTIONS, AnchorModels, load_models, sample_anchors
 from scenemotion.anchors.checkpoints import POSE_MODEL, REFINER_MODEL
-from scenemotion.io.checkpoints import save_checkpoint
 from scenemotion.anchors.optimize import optimize_anchors
 from scenemotion.anchors.placement import SceneContext
 from scenemotion.anchors.train import pose_features, train_pose_cvae, train_refiner
-from scenemotion.body import load_body
 from scenemotion.body.pose_code import encode, rotmat_to_6d
 from scenemotion.config import DEFAULT_ANCHORS, DEFAULT_PREPROCESS, AnchorTrainConfig
 from scenemotion.datasets.corpus.poses import lie_pose, lying_orientation, sit_pose, squat_pose, stand_pose
 from scenemotion.errors import NoPlacementError, UnknownActionError
 from scenemotion.geometry.preprocess import preprocess_scene
+from scenemotion.io.checkpoints import save_checkpoint
+
+from conftest import box, shell, table, write
 
 PLAIN = DEFAULT_ANCHORS.replace(refiner=False, optimize=False)
 SEAT_H = 0.45
@@ -35,11 +35,6 @@ def chair(cx: float, cy: float, facing_y: float = -1.0) -> list:
     """A solid 0.45 m seat block with a backrest on the side opposite `facing_y` (±1: the sitter faces ±y)."""
     back_y = cy - facing_y * 0.2
     return [box([0.45, 0.45, SEAT_H], [cx, cy, SEAT_H / 2]), box([0.45, 0.05, 0.5], [cx, back_y, SEAT_H + 0.25])]
-
-
-@pytest.fixture(scope="module")
-def body():
-    return load_body("anny", "lowres")
 
 
 @pytest.fixture(scope="module")

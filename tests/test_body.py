@@ -310,9 +310,11 @@ def test_body_from_config_uses_the_shipped_default():
 
 
 def test_a_fresh_process_loads_the_shipped_body_without_anny():
-    code = ("import sys, time; t = time.perf_counter(); from scenemotion.body import load_body; "
-            "b = load_body('anny', 'full'); b.parts; print(time.perf_counter() - t); assert 'anny' not in sys.modules")
+    code = ("import sys; from scenemotion.body import load_body; "
+            "b = load_body('anny', 'full'); print(b.num_vertices, len(b.parts['soles'])); "
+            "assert 'anny' not in sys.modules")  # its load time: benchmarks/body.py
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                           cwd=Path(__file__).resolve().parents[1])
     assert done.returncode == 0, done.stderr
-    assert float(done.stdout.split()[-1]) < 5.0
+    vertices, soles = map(int, done.stdout.split())
+    assert vertices > 10_000 and soles > 0

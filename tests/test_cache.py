@@ -8,11 +8,12 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import shell, table, write
 from scenemotion.config import PreprocessConfig
 from scenemotion.errors import CacheCorruptError
 from scenemotion.geometry import preprocess_scene
-from scenemotion.io.scene_cache import SceneCache
+from scenemotion.geometry.cache import SceneCache
+
+from conftest import shell, table, write
 
 # a coarser grid keeps these tests fast; the cache logic does not depend on resolution
 FAST = PreprocessConfig(voxel_m=0.1, bps_points=64)

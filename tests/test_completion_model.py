@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import shell, table, write
 
 from scenemotion.anchors.actions import ANCHOR_ACTIONS
 from scenemotion.body import load_body
 from scenemotion.body.pose_code import (
+    axis_angle_to_rotmat,
     encode,
     random_rotmat,
     rotmat_to_6d,
@@ -25,7 +25,6 @@ from scenemotion.body.pose_code import (
     sixd_to_rotmat,
     yaw_6d,
     yaw_rotmat,
-    axis_angle_to_rotmat,
 )
 from scenemotion.completion.checkpoints import load_completion, save_completion
 from scenemotion.completion.clips import anchor_labels, build_clips
@@ -45,9 +44,11 @@ from scenemotion.completion.frames import (
 from scenemotion.completion.model import MotionCompletion
 from scenemotion.completion.train import evaluate, train_model
 from scenemotion.config import CompletionConfig, CompletionTrainConfig
-from scenemotion.datasets.corpus.store import Corpus
 from scenemotion.errors import CheckpointError
 from scenemotion.geometry.preprocess import preprocess_scene
+from scenemotion.io.corpus import Corpus
+
+from conftest import shell, table, write
 
 M = 60
 TINY = CompletionTrainConfig(steps=40, batch=8, lr=2e-3, warmup_steps=5, width=64, layers=1, heads=4, ff=128,

@@ -10,12 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from scenemotion.body import load_body
 from scenemotion.config import CorpusConfig
 from scenemotion.datasets.corpus.build import build_corpus
-from scenemotion.datasets.corpus.store import load_corpus, read_manifest
 from scenemotion.datasets.layout import load_furniture
 from scenemotion.geometry import preprocess_scene
+from scenemotion.io.corpus import load_corpus, read_manifest
 
 SMALL = CorpusConfig(rooms=3, minutes_per_room=0.5, episode_s=30.0, seed=0)
 CORE = ("walk", "stand", "sit", "lie", "squat")
@@ -33,11 +32,6 @@ def built(tmp_path_factory):
 def corpus(built):
     root, _, _ = built
     return load_corpus(root / "a")
-
-
-@pytest.fixture(scope="module")
-def body():
-    return load_body("anny", "lowres")
 
 
 @pytest.fixture(scope="module")

@@ -14,8 +14,7 @@ import pytest
 
 from scenemotion.completion.inference import COMPLETION_METHODS
 from scenemotion.errors import ConfigError, InputFileError
-from scenemotion.evaluation import (EvalSettings, aggregate, corpus_rooms, evaluate_room, folder_rooms,
-                                    run_evaluation)
+from scenemotion.evaluation import EvalSettings, aggregate, corpus_rooms, evaluate_room, folder_rooms, run_evaluation
 from scenemotion.evaluation.anchors_table import VARIANTS
 from scenemotion.evaluation.stats import PhysicalSums, RunningGaussian, StageTimer
 from scenemotion.metrics import contact, gaussian_fit, non_collision

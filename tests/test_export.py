@@ -13,23 +13,23 @@ import torch
 import trimesh
 from PIL import Image
 
-from conftest import shell, table, write
-from scenemotion.body import load_body
 from scenemotion.body.pose_code import yaw_6d
 from scenemotion.config import PreprocessConfig
 from scenemotion.errors import BodyInputError, ConfigError
 from scenemotion.geometry import preprocess_scene
-from scenemotion.io.glb import (Z_UP_TO_Y_UP_MATRIX, decode_body_animation, export_frame_indices, read_glb,
-                                write_animated_glb)
-from scenemotion.io.preview import write_preview
+from scenemotion.render.glb import (
+    Z_UP_TO_Y_UP_MATRIX,
+    decode_body_animation,
+    export_frame_indices,
+    read_glb,
+    write_animated_glb,
+)
+from scenemotion.render.preview import write_preview
+
+from conftest import shell, table, write
 
 FPS = 30.0
 T = 12
-
-
-@pytest.fixture(scope="module")
-def body():
-    return load_body("anny", "lowres")
 
 
 @pytest.fixture(scope="module")

@@ -7,11 +7,12 @@ import pytest
 import trimesh
 from scipy import ndimage
 
-from conftest import divider_with_gap, shell, table, write
 from scenemotion.config import PreprocessConfig
 from scenemotion.errors import NoFloorError
 from scenemotion.geometry import GridSpec, compute_sdf, detect_floor_z, load_scene
 from scenemotion.geometry.floor import compute_floor_maps
+
+from conftest import divider_with_gap, shell, table, write
 
 CONFIG = PreprocessConfig()
 

@@ -12,19 +12,22 @@ import pytest
 from scenemotion.completion.inference import CompletedMotion
 from scenemotion.config import DEFAULT_POPULATE, with_overrides
 from scenemotion.errors import CacheCorruptError, ConfigError
-from scenemotion.pipeline.artifacts import StageStore, local_copy
+from scenemotion.ids import STAGES, stage_keys
+from scenemotion.io.fetch import local_copy
 from scenemotion.pipeline.collection import discover_scenes
-from scenemotion.pipeline.jobs import STAGES, SequenceJob, stage_keys
+from scenemotion.pipeline.request import RoomJob, SequenceJob
+from scenemotion.pipeline.store import MemoryStore, StageStore
 from scenemotion.planning.plan import PlannedPath
 
 DIGESTS = {"anchor_pose_cvae": "a" * 64, "anchor_place_refiner": "b" * 64, "neural_mapper": "c" * 64,
            "completion": "d" * 64}
 
 
-def _job(**changes) -> SequenceJob:
-    base = SequenceJob(scene="room.ply", scene_id="room", actions=("sit", "stand"), seed=0, n_samples=2,
-                       config=DEFAULT_POPULATE, store="s", cache="c", out="out", scratch="x", checkpoints=DIGESTS)
-    return dataclasses.replace(base, **changes)
+def _job(scene_sha256: str = "f" * 64, **changes) -> SequenceJob:
+    room = RoomJob(scene="room.ply", scene_id="room", sequences=(("sit", "stand"),), seed=0, samples=2,
+                   config=DEFAULT_POPULATE, store="s", cache="c", out="out", scratch="x", checkpoints=DIGESTS,
+                   scene_sha256=scene_sha256)
+    return dataclasses.replace(room, **changes).sequence(("sit", "stand"))
 
 
 def _changed(a: dict, b: dict) -> list[str]:
@@ -32,19 +35,28 @@ def _changed(a: dict, b: dict) -> list[str]:
 
 
 def test_a_changed_checkpoint_changes_its_stage_key_and_every_key_downstream_only() -> None:
-    keys = stage_keys(_job(), "f" * 64)
+    keys = stage_keys(_job())
     assert len(set(keys.values())) == len(STAGES)
     for model, first in [("neural_mapper", "planning"), ("completion", "completion"),
                          ("anchor_place_refiner", "anchors"), ("anchor_pose_cvae", "anchors")]:
-        other = stage_keys(_job(checkpoints={**DIGESTS, model: "e" * 64}), "f" * 64)
+        other = stage_keys(_job(checkpoints={**DIGESTS, model: "e" * 64}))
         assert _changed(keys, other) == list(STAGES[STAGES.index(first):]), model
-    assert _changed(keys, stage_keys(_job(), "0" * 64)) == list(STAGES)
+    assert _changed(keys, stage_keys(_job("0" * 64))) == list(STAGES)
     optim = DEFAULT_POPULATE.replace(optim=DEFAULT_POPULATE.optim.replace(iterations=5))
-    assert _changed(keys, stage_keys(_job(config=optim), "f" * 64)) == ["optimisation", "export"]
-    assert _changed(keys, stage_keys(_job(out="elsewhere"), "f" * 64)) == ["export"]
+    assert _changed(keys, stage_keys(_job(config=optim))) == ["optimisation", "export"]
+    assert _changed(keys, stage_keys(_job(out="elsewhere"))) == ["export"]
     # where the checkpoints live is not what they are: their sha256s are
     moved = DEFAULT_POPULATE.with_checkpoints("/somewhere/else")
-    assert stage_keys(_job(config=moved), "f" * 64) == keys
+    assert stage_keys(_job(config=moved)) == keys
+    assert _job().keys == keys  # the job's own keys are the same chain
+
+
+def test_a_room_job_merges_the_scenes_up_axis_into_its_config_once() -> None:
+    room = RoomJob.build("room.ply", "room", [["sit"]], 1, 0, DEFAULT_POPULATE, DIGESTS, up="y", out="o")
+    assert room.config.preprocess.up == "y" and DEFAULT_POPULATE.preprocess.up == "z"
+    assert room.out == "o" and room.store is None and room.cache is None
+    assert [j.sequence_id for j in room.jobs()] == ["sit_seed0"]
+    assert RoomJob.build("room.ply", "room", [["sit"]], 1, 0, DEFAULT_POPULATE, DIGESTS).config is DEFAULT_POPULATE
 
 
 def test_stage_results_round_trip_exactly_through_the_store(tmp_path) -> None:
@@ -81,6 +93,17 @@ def test_stage_results_round_trip_exactly_through_the_store(tmp_path) -> None:
     with pytest.raises(CacheCorruptError, match="missing"):
         store.get("anchors", "nothing")
     assert not list((tmp_path / "stages").rglob("*.tmp-*"))
+
+
+def test_the_memory_store_keeps_objects_and_names_a_result_never_computed() -> None:
+    store = MemoryStore()
+    value = [np.arange(3)]
+    store.put("anchors", "k", value, {"seconds": [1.0]})
+    got, meta = store.get("anchors", "k")
+    assert got is value and meta == {"stage": "anchors", "key": "k", "seconds": [1.0]}
+    assert store.exists("anchors", "k") and not store.exists("planning", "k")
+    with pytest.raises(CacheCorruptError, match="planning/k"):
+        store.get("planning", "k")
 
 
 def _mesh(path: Path) -> Path:

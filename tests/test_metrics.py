@@ -10,19 +10,42 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import shell, write
 from scenemotion.body import load_body
 from scenemotion.config import PreprocessConfig
 from scenemotion.geometry.preprocess import preprocess_scene
 from scenemotion.geometry.sdf_torch import TorchSDF
-from scenemotion.metrics import (MetricInputError, anchor_diversity, anchor_features, apd, body_scene_scores,
-                                 body_sdf_values, cluster_entropy, contact, contact_per_frame, fd,
-                                 features_from_anchors, feet_from_vertices, foot_skating, frechet_distance,
-                                 gaussian_fit, kmeans, length_ratio, max_frame_jump_m, mean_clearance,
-                                 mean_distance_to_centre, naturalness, non_collision, path_diversity,
-                                 placement_features, points_at_fractions, resample_by_arclength, sdf_clearance,
-                                 turning_deg_per_m)
+from scenemotion.metrics import (
+    MetricInputError,
+    anchor_diversity,
+    anchor_features,
+    apd,
+    body_scene_scores,
+    body_sdf_values,
+    cluster_entropy,
+    contact,
+    contact_per_frame,
+    fd,
+    features_from_anchors,
+    feet_from_vertices,
+    foot_skating,
+    frechet_distance,
+    gaussian_fit,
+    kmeans,
+    length_ratio,
+    max_frame_jump_m,
+    mean_clearance,
+    mean_distance_to_centre,
+    naturalness,
+    non_collision,
+    path_diversity,
+    placement_features,
+    points_at_fractions,
+    resample_by_arclength,
+    sdf_clearance,
+    turning_deg_per_m,
+)
 
+from conftest import shell, write
 
 # ---- anchor diversity ------------------------------------------------------------------------------
 

@@ -9,7 +9,6 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from scenemotion.body import load_body
 from scenemotion.datasets.bvh import parse_bvh, read_bvh, resample
 from scenemotion.datasets.mocap import (
     DEFAULT_FOLDER,
@@ -102,11 +101,6 @@ def test_resampling_keeps_every_fourth_frame_from_120_fps_and_slerps_from_25():
 
 
 # ---- CMU clips shipped by Debian ---------------------------------------------------------------
-
-@pytest.fixture(scope="module")
-def body():
-    return load_body("anny", "lowres")
-
 
 @pytest.fixture(scope="module")
 def cmu_folder() -> Path:

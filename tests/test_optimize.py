@@ -7,17 +7,25 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import box, shell, write
-from scenemotion.body import load_body, pose_code
+from scenemotion.body import pose_code
 from scenemotion.config import MotionOptimConfig
 from scenemotion.datasets.corpus.gait import GaitStyle, RigGeometry, walk
 from scenemotion.errors import BodyInputError, ConfigError
 from scenemotion.geometry.preprocess import preprocess_scene
 from scenemotion.geometry.sdf_torch import TorchSDF
-from scenemotion.optimize import (GridSampleSDF, GroundHeight, detect_stance, foot_skate_m, optimization_vertex_ids,
-                                  optimize_motion, penetration_stats)
+from scenemotion.optimize import (
+    GridSampleSDF,
+    GroundHeight,
+    detect_stance,
+    foot_skate_m,
+    optimization_vertex_ids,
+    optimize_motion,
+    penetration_stats,
+)
 from scenemotion.optimize.losses import penetration_depth
 from scenemotion.optimize.motion import penetration_tolerances
+
+from conftest import box, shell, write
 
 FPS = 30.0
 SINK_M = 0.05
@@ -31,11 +39,6 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
-
-
-@pytest.fixture(scope="module")
-def body():
-    return load_body("anny", "lowres")
 
 
 @pytest.fixture(scope="module")

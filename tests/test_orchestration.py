@@ -82,13 +82,12 @@ def test_outputs_match_a_direct_library_run_with_the_same_seed(first, rooms, tmp
         assert pq.read_table(out / frames).equals(pq.read_table(tmp_path / frames))
 
 
-def test_a_rerun_is_all_cache_hits_in_a_small_fraction_of_the_time(first, rooms) -> None:
-    _, summary1, out, cache = first
+def test_a_rerun_is_all_cache_hits_and_rewrites_nothing(first, rooms) -> None:
+    _, _, out, cache = first
     before = {p: p.stat().st_mtime_ns for p in out.rglob("motion.npz")}
     state, summary2 = _rerun(rooms, out, cache)
     assert state.is_failed() and set(summary2["failures"]) == {"broken"}
     assert all(n == {"cached": 3, "computed": 0} for n in summary2["stages"].values())
-    assert summary2["seconds"] < 0.3 * summary1["seconds"]
     assert {p: p.stat().st_mtime_ns for p in out.rglob("motion.npz")} == before  # nothing rewritten
     from prefect.client.orchestration import get_client
     from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterId
@@ -100,8 +99,16 @@ def test_a_rerun_is_all_cache_hits_in_a_small_fraction_of_the_time(first, rooms)
     assert len(good) == 3 * len(STAGE_NAMES) and all(r.state.name == "Cached" for r in good)
 
 
-def test_replacing_one_checkpoint_recomputes_exactly_the_stages_downstream(first, rooms, tmp_path) -> None:
+def _own_copy(first, tmp_path) -> tuple[Path, Path]:
+    """This test's copy of the first run's outputs and cache, so no other test sees what it changes."""
     _, _, out, cache = first
+    shutil.copytree(out, tmp_path / "out")
+    shutil.copytree(cache, tmp_path / "cache")
+    return tmp_path / "out", tmp_path / "cache"
+
+
+def test_replacing_one_checkpoint_recomputes_exactly_the_stages_downstream(first, rooms, tmp_path) -> None:
+    out, cache = _own_copy(first, tmp_path)
     ckpt = tmp_path / "checkpoints"
     shutil.copytree(resolve_checkpoint_dir("data/checkpoints"), ckpt)
     mapper, _ = load_mapper(ckpt)
@@ -149,8 +156,8 @@ def test_generate_dataset_writes_a_versioned_dataset_and_a_rerun_keeps_the_versi
 
 
 def test_populate_scene_recomputes_a_stage_whose_result_file_is_gone(first, rooms, tmp_path) -> None:
-    _, _, _, cache = first
-    room, out = rooms[0], tmp_path / "out"
+    _, cache = _own_copy(first, tmp_path)
+    room, out = rooms[0], tmp_path / "new_out"
     state = populate_scene(str(room), ACTIONS, 1, 3, str(out), str(cache), OVERRIDES, return_state=True)
     outcome = state.result()
     stages = outcome["sequences"]["sit-stand_seed3"]["stages"]

@@ -8,12 +8,13 @@ import torch
 from scipy.sparse import csgraph
 
 from scenemotion.config import DEFAULT_PLAN, DEFAULT_PREPROCESS
-from scenemotion.datasets.corpus.paths import grid_graph, on_walkable
+from scenemotion.datasets.corpus.paths import grid_graph
 from scenemotion.errors import ConfigError, UnreachableError
 from scenemotion.geometry.bps import BPSFeatures
 from scenemotion.geometry.floor import FloorMaps
 from scenemotion.planning import DIRECTIONS, GridSearch, NeuralMapper, Planner, plan
 from scenemotion.planning.plan import region_mask
+from scenemotion.planning.smoothing import on_walkable
 from scenemotion.planning.train import MapperTrainConfig, fit_mapper
 
 torch.set_num_threads(1)  # small nets: intra-op threads only spin on a shared machine
@@ -243,15 +244,15 @@ def test_off_grid_anchor_connects_on_the_side_it_faces() -> None:
         assert on_walkable(scene.floor, p.xy[~p.connector]).all()
 
 
-def test_query_on_a_200_grid_is_fast() -> None:
-    import time
+def test_repeated_queries_on_a_200_grid_reuse_the_buffers_and_give_the_same_route() -> None:
     w = _room(200, 200)
     gs = GridSearch(w)
-    gs.search((5, 5), (190, 150))
-    t = time.perf_counter()
-    for _ in range(10):
-        gs.search((5, 5), (190, 150))
-    assert (time.perf_counter() - t) / 10 < 0.02  # generous on a shared CI core; see benchmarks/planning.py
+    first, cost = gs.search((5, 5), (190, 150))
+    assert tuple(first[0]) == (5, 5) and tuple(first[-1]) == (190, 150)
+    assert np.abs(np.diff(first, axis=0)).max() <= 1 and w[first[:, 0], first[:, 1]].all()
+    gs.search((150, 20), (20, 150))  # another query in between must not leave state behind
+    again, cost_again = gs.search((5, 5), (190, 150))
+    assert np.array_equal(first, again) and cost == cost_again  # speed: benchmarks/planning.py
 
 
 def test_cli_plan_writes_paths_and_png_and_reports_unreachable(table_room, tmp_path) -> None:

@@ -13,18 +13,18 @@ import pytest
 import torch
 
 from scenemotion.body import load_body
+from scenemotion.body.base import posed_body
 from scenemotion.body.pose_code import sixd_to_rotmat
 from scenemotion.completion.checkpoints import save_completion
 from scenemotion.completion.clips import build_clips
 from scenemotion.completion.train import train_model
 from scenemotion.config import DEFAULT_POPULATE, CompletionTrainConfig
-from scenemotion.datasets.corpus.store import load_corpus
 from scenemotion.errors import UnknownActionError
 from scenemotion.io.checkpoints import resolve_checkpoint_dir
-from scenemotion.io.glb import decode_body_animation, read_glb
+from scenemotion.io.corpus import load_corpus
 from scenemotion.pipeline import load_pipeline_models, populate
 from scenemotion.pipeline.outputs import MOTION_KEYS
-from scenemotion.pipeline.stages import posed_body
+from scenemotion.render.glb import decode_body_animation, read_glb
 
 ROOM = Path(__file__).resolve().parents[1] / "data" / "scenes" / "apartment_0.ply"
 ACTIONS = ("sit", "lie", "stand")
@@ -128,8 +128,10 @@ def test_another_seed_gives_other_people(run, config, models, tmp_path) -> None:
     assert not np.allclose(other.samples[0].final.transl[:50], result.samples[0].final.transl[:50])
 
 
-def test_a_failed_stage_leaves_no_partial_sample_and_keeps_old_outputs(run, config, models, monkeypatch) -> None:
-    result, out, cache = run
+def test_a_failed_stage_leaves_no_partial_sample_and_keeps_old_outputs(run, config, models, monkeypatch,
+                                                                       tmp_path) -> None:
+    _, first_out, cache = run
+    out = shutil.copytree(first_out, tmp_path / "out")  # this test's own outputs: the failure is recorded in them
     folder = out / "apartment_0" / "sit-lie-stand_seed7" / "sample_0"
     before = (folder / "motion.npz").read_bytes()
 
@@ -137,11 +139,13 @@ def test_a_failed_stage_leaves_no_partial_sample_and_keeps_old_outputs(run, conf
         Path(path).write_bytes(b"partial")
         raise OSError("disk full")
 
-    monkeypatch.setattr("scenemotion.io.glb.write_animated_glb", broken_glb)
+    monkeypatch.setattr("scenemotion.render.glb.write_animated_glb", broken_glb)
     with pytest.raises(OSError, match="disk full"):
         populate(ROOM, ACTIONS, 1, 7, config, out=out, cache_root=str(cache), models=models)
     assert (folder / "motion.npz").read_bytes() == before
     assert not [p for p in folder.parent.iterdir() if p.name.startswith(".")]  # no staging folders left
+    report = json.loads((folder.parent / "report.json").read_text())
+    assert report["status"] == "failed" and "disk full" in report["error"]  # the rerun failed, and says so
 
 
 def test_bad_input_is_reported_as_failed_with_the_error(config, models, tmp_path) -> None:

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import shell, table, write
 from scenemotion.errors import (
     EmptySceneError,
     NonFiniteSceneError,
@@ -22,6 +21,8 @@ from scenemotion.errors import (
 )
 from scenemotion.geometry import load_scene
 from scenemotion.geometry.scene import y_up_to_z_up
+
+from conftest import shell, table, write
 
 CLI = [sys.executable, "-m", "scenemotion.cli"]
 

@@ -10,10 +10,11 @@ import pytest
 import torch
 import trimesh
 
-from conftest import analytic_box_sdf, box
 from scenemotion.geometry import GridSpec, compute_sdf, load_scene
 from scenemotion.geometry.sdf import raycasting_scene
 from scenemotion.geometry.sdf_torch import TorchSDF
+
+from conftest import analytic_box_sdf, box
 
 
 @pytest.fixture(scope="module")

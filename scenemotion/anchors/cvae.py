@@ -10,6 +10,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from scenemotion.nn.cvae import kl_to_standard_normal, prior_latents, reparameterise
+
 LATENT = 32
 HIDDEN = 256
 
@@ -63,16 +65,14 @@ class MLPCVAE(nn.Module):
 
     def forward(self, x: Tensor, cond: dict[str, Tensor], generator: torch.Generator | None = None) -> CVAEOutput:
         mu, logvar = self.encode(x, cond)
-        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
-        z = mu + eps * torch.exp(0.5 * logvar)
-        return CVAEOutput(self.decode(z, cond), mu, logvar)
+        return CVAEOutput(self.decode(reparameterise(mu, logvar, generator), cond), mu, logvar)
 
     def loss(self, x: Tensor, cond: dict[str, Tensor], kl_weight: float,
              generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, float]]:
         """Reconstruction (MSE in normalised units) + kl_weight × KL(q(z|x,c) || N(0, I))."""
         out = self.forward(x, cond, generator)
         rec = (((out.recon - x) / self.x_std) ** 2).mean()
-        kl = (-0.5 * (1 + out.logvar - out.mu ** 2 - out.logvar.exp()).sum(-1)).mean()
+        kl = kl_to_standard_normal(out.mu, out.logvar)
         return rec + kl_weight * kl, {"recon": rec.item(), "kl": kl.item()}
 
     @staticmethod
@@ -81,7 +81,7 @@ class MLPCVAE(nn.Module):
         """(n, latent) standard normal noise from `generator` (or a fresh one seeded with `seed`)."""
         if generator is None:
             generator = torch.Generator().manual_seed(0 if seed is None else int(seed))
-        return torch.randn((n, latent), generator=generator)
+        return prior_latents(n, latent, generator)
 
 
 class PoseCVAE(nn.Module):

@@ -28,7 +28,7 @@ from scenemotion.anchors.placement import (
 )
 from scenemotion.body import load_body
 from scenemotion.body.base import BodyModel
-from scenemotion.body.pose_code import rotmat_to_6d, rotmat_to_yaw, sixd_to_rotmat, yaw_rotmat
+from scenemotion.body.pose_code import rotmat_to_6d, rotmat_to_yaw, sixd_to_rotmat, with_heading
 from scenemotion.config import DEFAULT_ANCHORS, AnchorConfig
 from scenemotion.errors import ConfigError
 from scenemotion.geometry.preprocessed import PreprocessedScene
@@ -73,18 +73,6 @@ class Anchors:
         write_json_atomic(js, {"format": FORMAT, "actions": list(self.actions), "seed": self.seed,
                                "samples": anchors, **self.meta})
         return npz, js
-
-
-def split_heading(global_orient: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(yaw (B,), heading-free orientation 6D (B, 6)) with R = Rz(yaw) · R_canonical."""
-    r = sixd_to_rotmat(global_orient)
-    yaw = rotmat_to_yaw(r)
-    return yaw, rotmat_to_6d(yaw_rotmat(-yaw).to(r.dtype) @ r)
-
-
-def with_heading(canonical: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-    """6D orientation Rz(yaw) · R_canonical, (B, 6)."""
-    return rotmat_to_6d(yaw_rotmat(yaw).to(canonical.dtype) @ sixd_to_rotmat(canonical))
 
 
 def make_templates(body: BodyModel, pose: torch.Tensor, canonical: torch.Tensor,

@@ -20,17 +20,18 @@ import torch
 
 from scenemotion.anchors.actions import ANCHOR_ACTIONS, CONTACT_PART, SUPPORT
 from scenemotion.anchors.checkpoints import POSE_MODEL, REFINER_MODEL
-from scenemotion.io.checkpoints import save_checkpoint
 from scenemotion.anchors.cvae import PlaceRefiner, PoseCVAE
 from scenemotion.anchors.placement import SceneContext
-from scenemotion.anchors.sample import refiner_inputs, split_heading
+from scenemotion.anchors.sample import refiner_inputs
 from scenemotion.body import load_body
 from scenemotion.body.base import BodyModel
+from scenemotion.body.pose_code import split_heading
 from scenemotion.config import DEFAULT_ANCHORS, DEFAULT_PREPROCESS, AnchorConfig, AnchorTrainConfig
-from scenemotion.datasets.corpus.store import Corpus, load_corpus, read_manifest
 from scenemotion.errors import ScenemotionError
 from scenemotion.geometry.preprocess import preprocess_scene
-from scenemotion.training import adam_fit
+from scenemotion.io.checkpoints import save_checkpoint
+from scenemotion.io.corpus import Corpus, load_corpus, read_manifest
+from scenemotion.nn.fit import adam_fit
 
 
 def pose_features(global_orient: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

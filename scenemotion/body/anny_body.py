@@ -148,19 +148,9 @@ class AnnyBody(BodyModel):
 
     @classmethod
     def load(cls, topology: str = "lowres", device: torch.device | str = "cpu", *,
-             phenotype: Mapping[str, float] | None = None, data_directory: str | Path | None = None,
-             cache_root: str | Path | None = None) -> "AnnyBody":
-        """The shipped body of `topology`; another `phenotype` is derived with `anny` once and cached."""
-        path = data_path(topology, data_directory)
-        arrays = read_arrays(path)
-        if phenotype:
-            shipped = dict(json.loads(str(arrays["meta"]))["phenotype"])
-            wanted = {**shipped, **{k: float(v) for k, v in phenotype.items()}}
-            if wanted != shipped:
-                from scenemotion.body.build import phenotype_arrays
-
-                arrays = phenotype_arrays(topology, wanted, cache_root)
-        return cls(arrays, topology, device)
+             data_directory: str | Path | None = None) -> "AnnyBody":
+        """The shipped body of `topology` (another phenotype: `scenemotion.body.factory.load_body`)."""
+        return cls(read_arrays(data_path(topology, data_directory)), topology, device)
 
     def forward_rotmats(self, local: Tensor, root: Tensor, transl: Tensor,
                         vertex_ids: Tensor | None = None) -> BodyOutput:

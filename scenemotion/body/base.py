@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from scenemotion.body import pose_code
+import scenemotion.body.pose_code as pose_code
 from scenemotion.body.parts import PartBones, contact_parts
 from scenemotion.errors import BodyInputError
 
@@ -158,3 +158,17 @@ class BodyModel(torch.nn.Module, abc.ABC):
     def extra_repr(self) -> str:
         return (f"name={self.name}, topology={self.topology}, vertices={self.num_vertices}, "
                 f"faces={int(self.faces.shape[0])}, joints={self.num_joints}, pose_dim={self.pose_dim}")
+
+
+def posed_body(body: BodyModel, pose: np.ndarray, global_orient: np.ndarray, transl: np.ndarray,
+               batch: int = 512) -> tuple[np.ndarray, np.ndarray]:
+    """(joints (T, J, 3), vertices (T, V, 3)) of a motion `(T, ...)` as float32 numpy, posed `batch` frames at
+    a time without gradients."""
+    joints, verts = [], []
+    with torch.no_grad():
+        for s in range(0, len(pose), batch):
+            out = body(torch.as_tensor(pose[s:s + batch], dtype=torch.float32),
+                       torch.as_tensor(global_orient[s:s + batch], dtype=torch.float32),
+                       torch.as_tensor(transl[s:s + batch], dtype=torch.float32))
+            joints.append(out.joints.numpy()), verts.append(out.vertices.numpy())
+    return np.concatenate(joints).astype(np.float32), np.concatenate(verts).astype(np.float32)

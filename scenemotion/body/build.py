@@ -24,7 +24,7 @@ from typing import Mapping
 import numpy as np
 import torch
 
-from scenemotion.body import pose_code
+import scenemotion.body.pose_code as pose_code
 from scenemotion.body.anny_body import DATA_FORMAT, RIG, TOPOLOGIES, AnnyBody, data_dir, read_arrays
 from scenemotion.digest import sha256_json
 from scenemotion.errors import BodyModelError, ConfigError, UnknownBodyModelError

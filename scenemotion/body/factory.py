@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable
+import json
+from pathlib import Path
+from typing import Any, Callable, Mapping
 
 import torch
 
@@ -13,10 +15,20 @@ from scenemotion.errors import UnknownBodyModelError
 TOPOLOGY_NAMES = ("lowres", "full")
 
 
-def _anny(topology: str, device: torch.device | str, **kw: Any) -> BodyModel:
-    from scenemotion.body.anny_body import AnnyBody
+def _anny(topology: str, device: torch.device | str, *, phenotype: Mapping[str, float] | None = None,
+          data_directory: str | Path | None = None, cache_root: str | Path | None = None) -> BodyModel:
+    """The shipped Anny body; another `phenotype` is derived with the `anny` package once and cached."""
+    from scenemotion.body.anny_body import AnnyBody, data_path, read_arrays
 
-    return AnnyBody.load(topology, device, **kw)
+    arrays = read_arrays(data_path(topology, data_directory))
+    if phenotype:
+        shipped = dict(json.loads(str(arrays["meta"]))["phenotype"])
+        wanted = {**shipped, **{k: float(v) for k, v in phenotype.items()}}
+        if wanted != shipped:
+            from scenemotion.body.build import phenotype_arrays
+
+            arrays = phenotype_arrays(topology, wanted, cache_root)
+    return AnnyBody(arrays, topology, device)
 
 
 def _smplx(topology: str, device: torch.device | str, **kw: Any) -> BodyModel:

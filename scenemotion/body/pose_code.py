@@ -84,6 +84,18 @@ def rotmat_to_yaw(rotmat: Tensor) -> Tensor:
     return torch.atan2(rotmat[..., 1, 0], rotmat[..., 0, 0])
 
 
+def split_heading(global_orient: Tensor) -> tuple[Tensor, Tensor]:
+    """(yaw (B,), heading-free orientation 6D (B, 6)) with R = Rz(yaw) · R_canonical."""
+    r = sixd_to_rotmat(global_orient)
+    yaw = rotmat_to_yaw(r)
+    return yaw, rotmat_to_6d(yaw_rotmat(-yaw).to(r.dtype) @ r)
+
+
+def with_heading(canonical: Tensor, yaw: Tensor) -> Tensor:
+    """6D orientation Rz(yaw) · R_canonical, (B, 6)."""
+    return rotmat_to_6d(yaw_rotmat(yaw).to(canonical.dtype) @ sixd_to_rotmat(canonical))
+
+
 def facing_direction(rotmat: Tensor) -> Tensor:
     """Unit vector `(..., 3)` the body faces for a global orientation (−Y at rest)."""
     return -rotmat[..., :, 1]

@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from scenemotion.body import pose_code
+import scenemotion.body.pose_code as pose_code
 from scenemotion.body.base import BodyModel, BodyOutput
 from scenemotion.body.parts import PartBones
 from scenemotion.errors import BodyModelError

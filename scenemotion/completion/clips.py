@@ -28,14 +28,14 @@ import numpy as np
 import torch
 
 from scenemotion.anchors.actions import ANCHOR_ACTIONS
-from scenemotion.anchors.sample import split_heading
+from scenemotion.body.pose_code import split_heading
 from scenemotion.completion.context import empty_points, piece_center, scene_surface
 from scenemotion.completion.frames import LocalFrame, local_frame, points_to_local, straight_planned, yaw_to_local
 from scenemotion.completion.model import CompletionCondition, CompletionTarget
 from scenemotion.config import DEFAULT_PREPROCESS, PreprocessConfig
-from scenemotion.datasets.corpus.store import Corpus
 from scenemotion.errors import ConfigError
 from scenemotion.geometry.preprocess import preprocess_scene
+from scenemotion.io.corpus import Corpus
 
 
 def anchor_labels(actions: np.ndarray, known: Sequence[str] = ANCHOR_ACTIONS) -> np.ndarray:

@@ -20,12 +20,18 @@ from scipy import ndimage
 
 from scenemotion.anchors.actions import ANCHOR_ACTIONS, CONTACT_PART, one_hot
 from scenemotion.anchors.cvae import PoseCVAE
-from scenemotion.anchors.sample import split_heading, with_heading
 from scenemotion.body.base import BodyModel
-from scenemotion.body.pose_code import rotmat_to_6d, sixd_to_rotmat
+from scenemotion.body.pose_code import rotmat_to_6d, sixd_to_rotmat, split_heading, with_heading
 from scenemotion.completion.context import SceneSurface, piece_center
-from scenemotion.completion.frames import LocalFrame, local_frame, points_to_local, points_to_world, wrap_angle, \
-    yaw_to_local, yaw_to_world
+from scenemotion.completion.frames import (
+    LocalFrame,
+    local_frame,
+    points_to_local,
+    points_to_world,
+    wrap_angle,
+    yaw_to_local,
+    yaw_to_world,
+)
 from scenemotion.completion.model import CompletionCondition, MotionCompletion
 from scenemotion.config import DEFAULT_COMPLETION, CompletionConfig
 from scenemotion.errors import ConfigError

@@ -33,10 +33,10 @@ import torch
 from torch import Tensor, nn
 
 from scenemotion.anchors.actions import ANCHOR_ACTIONS
-from scenemotion.anchors.sample import with_heading
-from scenemotion.body.pose_code import rotmat_to_6d, sixd_to_rotmat
+from scenemotion.body.pose_code import rotmat_to_6d, sixd_to_rotmat, with_heading
 from scenemotion.completion.context import EMPTY_POINT
 from scenemotion.errors import ConfigError
+from scenemotion.nn.cvae import kl_to_standard_normal, prior_latents, reparameterise
 
 LATENT = 32  #: latent size of both CVAEs (supplement)
 WIDTH = 256  #: model width (supplement)
@@ -218,11 +218,6 @@ class SequenceCVAE(nn.Module):
         return y.reshape(y.shape[0], self.frames, self.x_dim)
 
 
-def _kl(mu: Tensor, logvar: Tensor) -> Tensor:
-    """KL(N(μ, σ²) ‖ N(0, I)) summed over the latent, averaged over the batch."""
-    return (-0.5 * (1 + logvar - mu ** 2 - logvar.exp()).sum(-1)).mean()
-
-
 def _unit(v: Tensor) -> Tensor:
     return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-6)
 
@@ -402,13 +397,11 @@ class MotionCompletion(nn.Module):
         base_path, base_motion = self._path_base_features(cond), self._motion_base_features(cond)
         plan_add, r_tok = self._refiner_parts(cond)
         mu_p, lv_p = self.refiner.encode(x_path - base_path, plan_add, r_tok)
-        eps = torch.randn(mu_p.shape, generator=generator, dtype=mu_p.dtype, device=mu_p.device)
-        rec_path = self._decode(self.refiner, mu_p + eps * torch.exp(0.5 * lv_p), plan_add, r_tok, base_path)
+        rec_path = self._decode(self.refiner, reparameterise(mu_p, lv_p, generator), plan_add, r_tok, base_path)
         path_cond = torch.cat([rec_path[..., :3], _unit(rec_path[..., 3:5])], -1)
         path_add, s_tok = self._synth_parts(cond, path_cond)
         mu_m, lv_m = self.synth.encode(x_motion - base_motion, path_add, s_tok)
-        eps = torch.randn(mu_m.shape, generator=generator, dtype=mu_m.dtype, device=mu_m.device)
-        rec_motion = self._decode(self.synth, mu_m + eps * torch.exp(0.5 * lv_m), path_add, s_tok, base_motion)
+        rec_motion = self._decode(self.synth, reparameterise(mu_m, lv_m, generator), path_add, s_tok, base_motion)
 
         m = self.frames
         path_pos = ((rec_path[..., :3] - x_path[..., :3]) ** 2).mean()
@@ -416,7 +409,7 @@ class MotionCompletion(nn.Module):
         motion = ((rec_motion - x_motion) ** 2).mean()
         vel = lambda a, b: (((a[:, 1:] - a[:, :-1]) - (b[:, 1:] - b[:, :-1])) ** 2).mean() * m  # noqa: E731
         path_vel, motion_vel = vel(rec_path, x_path), vel(rec_motion, x_motion)
-        kl_p, kl_m = _kl(mu_p, lv_p), _kl(mu_m, lv_m)
+        kl_p, kl_m = kl_to_standard_normal(mu_p, lv_p), kl_to_standard_normal(mu_m, lv_m)
         total = path_pos + path_yaw + motion + vel_weight * (path_vel + motion_vel) + kl_weight * (kl_p + kl_m)
         parts = {"loss": total.item(), "path_pos": path_pos.item(), "path_yaw": path_yaw.item(),
                  "motion": motion.item(), "path_vel": path_vel.item(), "motion_vel": motion_vel.item(),
@@ -464,8 +457,8 @@ class MotionCompletion(nn.Module):
         try:
             self._check(cond)
             b = cond.batch
-            z_path = torch.randn((b, self.latent), generator=generator)
-            z_motion = torch.randn((b, self.latent), generator=generator)
+            z_path = prior_latents(b, self.latent, generator)
+            z_motion = prior_latents(b, self.latent, generator)
             if path_refiner:
                 plan_add, r_tok = self._refiner_parts(cond)
                 transl, yaw = self._path_from_features(self._decode(self.refiner, z_path, plan_add, r_tok,

@@ -25,11 +25,10 @@ from scenemotion.completion.checkpoints import save_completion
 from scenemotion.completion.clips import ClipSet, build_clips
 from scenemotion.completion.model import CompletionOutput, MotionCompletion
 from scenemotion.config import DEFAULT_COMPLETION, CompletionConfig, CompletionTrainConfig
-from scenemotion.datasets.corpus.store import load_corpus, read_manifest
 from scenemotion.errors import ScenemotionError
+from scenemotion.io.corpus import load_corpus, read_manifest
+from scenemotion.nn.fit import adam_fit
 
-#: metrics of the last this many steps are averaged into the reported training loss parts
-REPORT_LAST_STEPS = 50
 #: how the corpus labels become anchor actions (recorded in the sidecar)
 LABEL_MAPPING = ("steady labels kept; 'a_to_b' transitions and other labels take the nearest steady frame's label "
                  "in their sequence (earlier on ties)")
@@ -59,35 +58,26 @@ def train_model(train: ClipSet, config: CompletionTrainConfig = CompletionTrainC
     model = make_model(train.pose.shape[2], config, completion)
     model.set_normalisation(train.target(), torch.as_tensor(train.scene))
     gen = torch.Generator().manual_seed(config.seed)
-    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, config))
-    model.train()
-    hist: list[dict[str, float]] = []
     curve: list[dict[str, float]] = []
     window: list[dict[str, float]] = []
-    for step in range(config.steps):
-        idx = torch.randint(0, len(train), (min(config.batch, len(train)),), generator=gen).numpy()
-        loss, parts = model.loss(train.condition(idx), train.target(idx), gen, config.kl_weight, config.vel_weight)
-        opt.zero_grad()
-        loss.backward()
-        parts["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip))
-        opt.step()
-        sched.step()
+
+    def on_step(step: int, parts: dict[str, float]) -> None:
         window.append(parts)
-        if step >= config.steps - REPORT_LAST_STEPS:
-            hist.append(parts)
         if (step + 1) % log_every == 0 or step + 1 == config.steps:
             mean = {k: float(np.mean([w[k] for w in window])) for k in window[0]}
             curve.append({"step": step + 1, "elapsed_s": round(time.perf_counter() - t0, 1),
                           **{k: round(v, 5) for k, v in mean.items()}})
-            window = []
+            window.clear()
             if log is not None:
                 log(f"step {step + 1:>5}/{config.steps}  {time.perf_counter() - t0:7.1f} s  "
                     + "  ".join(f"{k} {v:.4f}" for k, v in mean.items()))
-    model.eval()
+
+    final = adam_fit(model, lambda idx, g: model.loss(train.condition(idx.numpy()), train.target(idx.numpy()), g,
+                                                      config.kl_weight, config.vel_weight),
+                     len(train), config.steps, config.batch, config.lr, gen,
+                     lr_factor=lambda s: _lr_factor(s, config), grad_clip=config.grad_clip, on_step=on_step)
     round_to_half(model)
     train_s = time.perf_counter() - t0
-    final = {k: float(np.mean([h[k] for h in hist])) for k in hist[0]} if hist else {}
     return model, {"final": final, "curve": curve, "train_s": train_s,
                    "s_per_step": train_s / max(1, config.steps), "clips": len(train)}
 

@@ -29,8 +29,6 @@ from scenemotion.datasets.furniture import (
     warn_primitives,
 )
 from scenemotion.datasets.layout import FURNITURE_FORMAT, RoomRect
-# re-exported for callers that read layouts through this module
-from scenemotion.datasets.layout import Door, FurnitureItem, FurnitureLayout, load_furniture  # noqa: F401
 from scenemotion.errors import ConfigError, FurnitureLibraryError
 from scenemotion.io.atomic import write_bytes_atomic
 

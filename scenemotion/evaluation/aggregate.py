@@ -10,8 +10,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
+import scenemotion.evaluation.anchors_table as anchors_table
+import scenemotion.evaluation.motion_table as motion_table
+import scenemotion.evaluation.paths_table as paths_table
 from scenemotion.errors import ConfigError
-from scenemotion.evaluation import anchors_table, motion_table, paths_table
 from scenemotion.evaluation.paper import paper_numbers
 from scenemotion.evaluation.stats import RunningGaussian, StageTimer
 

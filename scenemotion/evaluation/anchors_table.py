@@ -17,19 +17,33 @@ from shapely.geometry import Point
 from scenemotion.anchors.actions import ALLOWED_LABELS, CONTACT_PART
 from scenemotion.anchors.checkpoints import AnchorModels
 from scenemotion.anchors.optimize import optimize_anchors
-from scenemotion.anchors.placement import (PoseTemplate, SceneContext, ScoredCandidates, score_candidates,
-                                          select_candidate, transl_for)
-from scenemotion.anchors.sample import make_templates, refiner_inputs, with_heading
-from scenemotion.body.pose_code import rotmat_to_6d, rotmat_to_yaw, sixd_to_rotmat
+from scenemotion.anchors.placement import (
+    PoseTemplate,
+    SceneContext,
+    ScoredCandidates,
+    score_candidates,
+    select_candidate,
+    transl_for,
+)
+from scenemotion.anchors.sample import make_templates, refiner_inputs
+from scenemotion.body.pose_code import rotmat_to_6d, rotmat_to_yaw, sixd_to_rotmat, with_heading
 from scenemotion.config import AnchorConfig
 from scenemotion.datasets.layout import FurnitureLayout
 from scenemotion.errors import NoPlacementError
 from scenemotion.evaluation.rooms import LoadedRoom
 from scenemotion.evaluation.settings import EvalSettings
-from scenemotion.metrics import (anchor_features, body_sdf_values, cluster_entropy, contact_per_frame, kmeans,
-                                 mean_distance_to_centre, non_collision_per_frame, placement_features)
+from scenemotion.ids import derive_seed
+from scenemotion.metrics import (
+    anchor_features,
+    body_sdf_values,
+    cluster_entropy,
+    contact_per_frame,
+    kmeans,
+    mean_distance_to_centre,
+    non_collision_per_frame,
+    placement_features,
+)
 from scenemotion.metrics.physical import CONTACT_THRESHOLD_M
-from scenemotion.pipeline.stages import derive_seed
 
 #: (label, same-action penalty S, Place Refiner R), the paper's rows
 VARIANTS: tuple[tuple[str, bool, bool], ...] = (("Baseline", False, False), ("Baseline + S", True, False),

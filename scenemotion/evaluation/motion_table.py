@@ -24,18 +24,20 @@ import numpy as np
 import torch
 
 from scenemotion.anchors.actions import SUPPORT
-from scenemotion.anchors.sample import Anchors, split_heading
-from scenemotion.completion.inference import COMPLETION_METHODS, CompletedMotion
+from scenemotion.anchors.sample import Anchors, sample_anchors
+from scenemotion.body.base import posed_body
+from scenemotion.body.pose_code import split_heading
+from scenemotion.completion.inference import COMPLETION_METHODS, CompletedMotion, anchor_states, complete_sequence
 from scenemotion.config import PopulateConfig
-from scenemotion.datasets.corpus.store import Corpus
 from scenemotion.errors import NoPlacementError, UnreachableError
 from scenemotion.evaluation.rooms import LoadedRoom, corpus_runs
 from scenemotion.evaluation.settings import EvalSettings
 from scenemotion.evaluation.stats import PhysicalSums, RunningGaussian, StageTimer, fd_between
+from scenemotion.ids import derive_seed
+from scenemotion.io.corpus import Corpus
 from scenemotion.metrics import apd
-from scenemotion.optimize import GridSampleSDF, detect_stance, foot_skate_m
-from scenemotion.pipeline.stages import FinalMotion, derive_seed, posed_body, run_anchors, run_completion, \
-    run_optimisation, run_planning
+from scenemotion.optimize.losses import GridSampleSDF
+from scenemotion.optimize.motion import FinalMotion, detect_stance, foot_skate_m, optimize_sequence
 from scenemotion.planning.plan import PlannedPath
 
 PAIR_ACTIONS = ("sit", "stand", "lie", "squat")
@@ -87,7 +89,8 @@ def draw_pair(room: LoadedRoom, actions: tuple[str, ...], j: int, settings: Eval
     combos = list(itertools.permutations(actions, 2))
     pick = combos[int(np.random.default_rng(derive_seed("table3/actions", seed, rid, j)).integers(len(combos)))]
     t = time.perf_counter()
-    anchors = run_anchors(room.scene, pick, derive_seed("table3/anchors", seed, rid, j), config, room.models, rid)
+    anchors = sample_anchors(room.scene, pick, 1, derive_seed("table3/anchors", seed, rid, j), config.anchors,
+                             models=room.models.anchors, body=room.models.body, scene_name=rid)
     timer.add("anchors", t, len(pick), "anchor")
     for name, s in anchors.meta["timings_s"].items():
         if name != "total_s":
@@ -95,7 +98,8 @@ def draw_pair(room: LoadedRoom, actions: tuple[str, ...], j: int, settings: Eval
     paths = []
     for k in range(settings.motions_per_pair):
         t = time.perf_counter()
-        paths.append(run_planning(room.planner, anchors, derive_seed("table3/planning", seed, rid, j, k), config))
+        paths.append(room.planner.plan_through(anchors.transl[0, :, :2], anchors.yaw[0],
+                                               derive_seed("table3/planning", seed, rid, j, k), config.plan_method))
         timer.add("planning", t, len(paths[-1]), "path")
     return anchors, paths
 
@@ -131,11 +135,12 @@ def _method_on_pair(room: LoadedRoom, settings: EvalSettings, timer: StageTimer,
     fps = config.completion.fps
     joints: dict[str, list[np.ndarray]] = {"wo": [], "w": []}
     trace = None
+    states = anchor_states(anchors.actions, anchors.pose[0], anchors.global_orient[0], anchors.transl[0])
     for k, motion_paths in enumerate(paths):
         t = time.perf_counter()
-        done = run_completion(room.scene, anchors, motion_paths, derive_seed("table3/completion", settings.seed, rid,
-                                                                            j, k),
-                              cfg, room.models, room.surface if method != "linear" else None)
+        done = complete_sequence(room.scene, states, motion_paths, room.models.completion, room.models.anchors.pose,
+                                 body, cfg.completion, derive_seed("table3/completion", settings.seed, rid, j, k),
+                                 method, room.surface if method != "linear" else None)
         t = timer.add(f"completion ({method})", t, 1, "motion")
         jw, verts = posed_body(body, done.pose, done.global_orient, done.transl)
         timer.add("body", t, done.n_frames, "frame")
@@ -149,7 +154,8 @@ def _method_on_pair(room: LoadedRoom, settings: EvalSettings, timer: StageTimer,
                                config.optim).numpy()
         sdf_wo = _physical(room, cells[method, "wo/sub"], config, done, verts, stance, fps)
         t = time.perf_counter()
-        final = run_optimisation(room.scene, done, cfg, room.models, room.sdf)
+        final = optimize_sequence(body, room.sdf, room.scene.floor, done.pose, done.global_orient, done.transl,
+                                  done.anchor_frames, done.fps, cfg.optim, enabled=cfg.optimize)
         timer.add("optimisation", t, 1, "motion")
         jo, vo = posed_body(body, final.pose, final.global_orient, final.transl)
         joints["w"].append(resample_frames(jo, settings.apd_frames))

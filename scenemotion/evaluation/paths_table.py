@@ -13,13 +13,21 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from scenemotion.datasets.corpus.store import Corpus
 from scenemotion.errors import UnreachableError
 from scenemotion.evaluation.rooms import LoadedRoom, corpus_runs
 from scenemotion.evaluation.settings import EvalSettings
-from scenemotion.metrics import (distances_at_fractions, floor_clearance, length_ratio, mean_clearance,
-                                 mean_distance_to_path, path_diversity, path_length_m, turning_deg_per_m)
-from scenemotion.pipeline.stages import derive_seed
+from scenemotion.ids import derive_seed
+from scenemotion.io.corpus import Corpus
+from scenemotion.metrics import (
+    distances_at_fractions,
+    floor_clearance,
+    length_ratio,
+    mean_clearance,
+    mean_distance_to_path,
+    path_diversity,
+    path_length_m,
+    turning_deg_per_m,
+)
 from scenemotion.planning.plan import Planner
 
 NATURALNESS = ("turning_deg_per_m", "clearance_m", "length_ratio", "to_human_m")

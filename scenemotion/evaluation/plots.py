@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from scenemotion.geometry.preprocessed import PreprocessedScene
-from scenemotion.topdown import room_axes, save_figure
+from scenemotion.render.topdown import room_axes, save_figure
 
 COLOURS = ("tab:gray", "tab:orange", "tab:purple", "tab:blue", "tab:green", "tab:brown", "tab:pink", "tab:olive")
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from scenemotion.evaluation import paper
+import scenemotion.evaluation.paper as paper
 from scenemotion.evaluation.plots import plot_cluster_histogram, plot_penetration
 from scenemotion.io.atomic import write_bytes_atomic
 from scenemotion.metrics import FRACTIONS

@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from scenemotion.datasets.corpus.store import load_corpus, read_manifest
 from scenemotion.evaluation.anchors_table import anchor_table_room
 from scenemotion.evaluation.motion_table import corpus_gaussian, motion_table_room
 from scenemotion.evaluation.paths_table import path_table_room
@@ -21,6 +20,7 @@ from scenemotion.evaluation.rooms import RoomSpec, load_room
 from scenemotion.evaluation.settings import EvalSettings
 from scenemotion.evaluation.stats import StageTimer
 from scenemotion.geometry.preprocess import preprocess_scene
+from scenemotion.io.corpus import load_corpus, read_manifest
 from scenemotion.io.npz import write_npz
 from scenemotion.pipeline.models import PipelineModels, load_pipeline_models
 from scenemotion.threads import single_thread

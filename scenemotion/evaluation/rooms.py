@@ -12,16 +12,16 @@ import numpy as np
 
 from scenemotion.anchors.placement import SceneContext
 from scenemotion.completion.context import SceneSurface
-from scenemotion.datasets.corpus.store import MANIFEST, Corpus, load_corpus, read_manifest
+from scenemotion.config import PopulateConfig
 from scenemotion.datasets.layout import FurnitureLayout, load_furniture
 from scenemotion.errors import InputFileError
 from scenemotion.geometry.preprocess import preprocess_scene
 from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.geometry.sdf_torch import TorchSDF
+from scenemotion.ids import scene_id_of
+from scenemotion.io.corpus import MANIFEST, Corpus, load_corpus, read_manifest
 from scenemotion.optimize import GridSampleSDF
-from scenemotion.config import PopulateConfig
 from scenemotion.pipeline.models import PipelineModels
-from scenemotion.pipeline.populate import scene_id_of
 from scenemotion.planning.plan import Planner
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".off", ".stl")

@@ -19,11 +19,11 @@ import numpy as np
 from scenemotion.config import DEFAULT_PREPROCESS, PreprocessConfig
 from scenemotion.errors import CacheCorruptError
 from scenemotion.geometry.bps import BPSFeatures, basis_points, bps_encode
+from scenemotion.geometry.cache import SceneCache
 from scenemotion.geometry.floor import FloorMaps, compute_floor_maps
 from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.geometry.scene import Scene, load_scene, scene_digest
 from scenemotion.geometry.sdf import GridSpec, SDFGrid, inside_on_grid, unsigned_distance_and_face
-from scenemotion.io.scene_cache import SceneCache
 
 log = logging.getLogger(__name__)
 StepCallback = Callable[[str], None]
@@ -42,10 +42,14 @@ def _timed(timings: dict[str, float], step: str, on_step: StepCallback | None) -
 
 
 def preprocess_scene(scene: str | Path | Scene, config: PreprocessConfig = DEFAULT_PREPROCESS,
-                     cache_root: str | Path | None = None, on_step: StepCallback | None = None) -> PreprocessedScene:
-    """Preprocess a scene (a path or a loaded `Scene`), reading and writing the cache when given one."""
+                     cache_root: str | Path | None = None, on_step: StepCallback | None = None,
+                     digest: str | None = None) -> PreprocessedScene:
+    """Preprocess a scene (a path or a loaded `Scene`), reading and writing the cache when given one.
+
+    `digest`: the scene's `scene_digest`, when the caller has computed it already (it keys the cache)."""
     cache = SceneCache(str(cache_root)) if cache_root is not None else None
-    digest = scene.digest if isinstance(scene, Scene) else scene_digest(scene)
+    if digest is None:
+        digest = scene.digest if isinstance(scene, Scene) else scene_digest(scene)
     if cache is not None:
         try:
             hit = cache.load(digest, config)

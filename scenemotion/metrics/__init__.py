@@ -4,17 +4,50 @@ path diversity and a naturalness proxy, APD / FD / foot skating for motions, non
 numpy arrays in, floats or arrays out; only `physical.body_sdf_values` poses a body (torch).
 """
 
-from scenemotion.metrics.diversity import (MetricInputError, anchor_diversity, anchor_features, cluster_entropy,
-                                           features_from_anchors, kmeans, mean_distance_to_centre,
-                                           placement_features)
-from scenemotion.metrics.motion import (apd, fd, feet_from_vertices, foot_skating, frechet_distance, gaussian_fit,
-                                        max_frame_jump_m, motion_features)
-from scenemotion.metrics.paths import (FRACTIONS, distances_at_fractions, floor_clearance, length_ratio,
-                                       mean_clearance, mean_distance_to_path, naturalness, path_diversity,
-                                       path_length_m, points_at_fractions, resample_by_arclength, sdf_clearance,
-                                       turning_deg_per_m)
-from scenemotion.metrics.physical import (CONTACT_THRESHOLD_M, body_scene_scores, body_sdf_values, contact,
-                                          contact_per_frame, non_collision, non_collision_per_frame)
+from scenemotion.metrics.diversity import (
+                                           MetricInputError,
+                                           anchor_diversity,
+                                           anchor_features,
+                                           cluster_entropy,
+                                           features_from_anchors,
+                                           kmeans,
+                                           mean_distance_to_centre,
+                                           placement_features,
+)
+from scenemotion.metrics.motion import (
+                                           apd,
+                                           fd,
+                                           feet_from_vertices,
+                                           foot_skating,
+                                           frechet_distance,
+                                           gaussian_fit,
+                                           max_frame_jump_m,
+                                           motion_features,
+)
+from scenemotion.metrics.paths import (
+                                           FRACTIONS,
+                                           distances_at_fractions,
+                                           floor_clearance,
+                                           length_ratio,
+                                           mean_clearance,
+                                           mean_distance_to_path,
+                                           naturalness,
+                                           path_diversity,
+                                           path_length_m,
+                                           points_at_fractions,
+                                           resample_by_arclength,
+                                           sdf_clearance,
+                                           turning_deg_per_m,
+)
+from scenemotion.metrics.physical import (
+                                           CONTACT_THRESHOLD_M,
+                                           body_scene_scores,
+                                           body_sdf_values,
+                                           contact,
+                                           contact_per_frame,
+                                           non_collision,
+                                           non_collision_per_frame,
+)
 
 __all__ = [
     "CONTACT_THRESHOLD_M", "FRACTIONS", "MetricInputError", "anchor_diversity", "anchor_features", "apd",

@@ -17,7 +17,6 @@ import numpy as np
 from scenemotion.errors import MetricInputError
 
 
-
 def _as_2d(x: Any, name: str) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
     if a.ndim != 2 or a.shape[0] == 0:

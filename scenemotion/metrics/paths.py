@@ -50,7 +50,7 @@ def resample_by_arclength(xy: np.ndarray, step_m: float) -> np.ndarray:
     """The polyline `xy (P, C)` resampled at equal arc-length spacing of at most `step_m`, ends kept.
 
     `ceil(L / step_m) + 1` (at least 2) samples, evenly spaced; a zero-length path gives its first point (1, C).
-    Same rule as `scenemotion.datasets.corpus.paths.resample`.
+    Same rule as `scenemotion.planning.smoothing.resample`.
     """
     if not step_m > 0:
         raise MetricInputError(f"resample step_m={step_m!r}: must be > 0")

@@ -17,13 +17,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from scenemotion.body import pose_code
+import scenemotion.body.pose_code as pose_code
+import scenemotion.optimize.losses as losses
 from scenemotion.body.base import BodyModel
 from scenemotion.config import DEFAULT_MOTION_OPTIM, MotionOptimConfig
 from scenemotion.errors import BodyInputError, ConfigError
 from scenemotion.geometry.floor import FloorMaps
 from scenemotion.geometry.sdf_torch import TorchSDF
-from scenemotion.optimize import losses
 from scenemotion.optimize.losses import GridSampleSDF, GroundHeight, as_ground
 
 #: the loss terms, in the order of `MotionOptimResult.losses_before` (plus "total", the weighted sum)
@@ -275,6 +275,30 @@ def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, g
                              seconds=time.perf_counter() - t0, iterations=config.iterations)
 
 
+@dataclass(frozen=True)
+class FinalMotion:
+    """A sequence after (optional) optimisation as float32 numpy arrays: what the outputs are made of."""
+
+    transl: np.ndarray  #: (T, 3)
+    global_orient: np.ndarray  #: (T, 6)
+    pose: np.ndarray  #: (T, D)
+    losses_before: dict[str, float]  #: empty when not optimised
+    losses_after: dict[str, float]
+
+
+def optimize_sequence(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, global_orient: Any, transl: Any,
+                      anchor_frames: Any, fps: float, config: MotionOptimConfig = DEFAULT_MOTION_OPTIM,
+                      enabled: bool = True) -> FinalMotion:
+    """`optimize_motion` of one sequence `(T, ...)` as numpy; the input unchanged when not `enabled` or
+    when the config asks for no iterations."""
+    as_np = lambda x: x.detach().numpy() if isinstance(x, Tensor) else np.asarray(x)  # noqa: E731
+    if not enabled or config.iterations == 0:
+        return FinalMotion(as_np(transl), as_np(global_orient), as_np(pose), {}, {})
+    res = optimize_motion(body, sdf, ground, pose, global_orient, transl, anchor_frames, config, fps)
+    return FinalMotion(as_np(res.transl).astype(np.float32), as_np(res.global_orient).astype(np.float32),
+                       as_np(res.pose).astype(np.float32), dict(res.losses_before), dict(res.losses_after))
+
+
 # ---- metrics ----------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -283,7 +307,7 @@ class PenetrationStats:
 
     mean_m: float  #: mean over frames of the deepest vertex's depth (0 for a frame that touches nothing)
     max_m: float  #: deepest vertex over all frames
-    non_collision: float  #: fraction of vertices with SDF >= 0 (DESIGN "Metrics")
+    non_collision: float  #: fraction of vertices with SDF >= 0 (docs/design.md, "Metrics")
 
 
 @torch.no_grad()

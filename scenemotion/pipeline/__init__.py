@@ -1,10 +1,11 @@
-"""The main job: preprocess → anchors → planning → completion → optimisation → outputs, for one scene.
+"""The main job: preprocess → anchors → planning → completion → optimisation → export, for one room.
 
-`populate` runs it as a library call; `tasks/` and `flows/` run the same stage functions as Prefect tasks.
+`populate` runs it as a library call; the Prefect tasks of `tasks/` run the same stage bodies
+(`pipeline.stages`) through the same orchestrator (`pipeline.runner`), against the shared stage store.
 """
 
 from scenemotion.pipeline.models import PipelineModels, load_pipeline_models
-from scenemotion.pipeline.populate import PopulateResult, SampleResult, populate, sample_seed, sequence_id
+from scenemotion.pipeline.populate import populate
+from scenemotion.pipeline.results import PopulateResult, SampleResult
 
-__all__ = ["PipelineModels", "PopulateResult", "SampleResult", "load_pipeline_models", "populate", "sample_seed",
-           "sequence_id"]
+__all__ = ["PipelineModels", "PopulateResult", "SampleResult", "load_pipeline_models", "populate"]

@@ -27,7 +27,7 @@ from fsspec.implementations.local import LocalFileSystem
 
 from scenemotion.errors import ConfigError
 from scenemotion.geometry.scene import SUPPORTED_SUFFIXES
-from scenemotion.pipeline.populate import scene_id_of
+from scenemotion.ids import scene_id_of
 
 MANIFEST_SUFFIXES = (".txt", ".json")
 _GLOB_CHARS = set("*?[")

@@ -1,4 +1,4 @@
-"""The files of `populate` (DESIGN.md "Outputs of populate"), each written atomically.
+"""The files of `populate` (README "Outputs of populate"), each written atomically.
 
     <out>/<scene_id>/<sequence_id>/sample_<k>/motion.npz    arrays of one sample (keys: MOTION_KEYS)
     <out>/<scene_id>/<sequence_id>/sample_<k>/preview.png   top view + side views at the anchors
@@ -7,31 +7,40 @@
     <out>/frames/scene=<scene_id>/<sequence_id>.parquet     a row per frame of every sample (hive-partitioned)
     <out>/report.json                                       every sequence report of `<out>`, merged per scene
 
+(the two reports: `scenemotion.pipeline.report`).
 A sample folder is assembled under a temporary name and renamed into place when complete, so a
 failure leaves no partial sample; a rerun replaces the folder whole.
 """
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import os
 import shutil
 import uuid
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 import pyarrow as pa
+import trimesh
 
-from scenemotion.io.atomic import atomic_path, write_json_atomic
+from scenemotion.body.base import BodyModel
+from scenemotion.config import PopulateConfig
+from scenemotion.geometry.preprocessed import PreprocessedScene
+from scenemotion.geometry.scene import load_scene
+from scenemotion.io.atomic import atomic_path
+from scenemotion.io.npz import write_npz
 from scenemotion.io.tensors import json_metadata, tensor_array, write_parquet
 
-REPORT_FORMAT = "scenemotion.report/1"
+if TYPE_CHECKING:  # annotations only
+    from scenemotion.pipeline.results import SampleResult
+
 MOTION_KEYS = ("fps", "transl", "global_orient", "pose", "joints", "joint_names", "actions", "anchor_frames", "path",
                "body_model")
 
 
-def sequence_folder(out: Path, scene_id: str, sequence_id: str) -> Path:
+def sequence_folder(out: str | Path, scene_id: str, sequence_id: str) -> Path:
     return Path(out) / scene_id / sequence_id
 
 
@@ -86,41 +95,63 @@ def write_frames(out: Path, scene_id: str, sequence_id: str, samples: Sequence[d
     return path
 
 
-def write_sequence_report(out: Path, scene_id: str, sequence_id: str, entry: dict[str, Any],
-                          merge: bool = True) -> Path:
-    """`<out>/<scene_id>/<sequence_id>/report.json`, then (with `merge`) the merged `<out>/report.json`.
+def motion_arrays(result: SampleResult, body: BodyModel, export_vertices: bool) -> dict[str, np.ndarray]:
+    """The arrays of one sample's motion.npz (README "Outputs of populate"), plus labels and seams."""
+    paths = result.paths
+    path = np.concatenate([p.xyz for p in paths]) if paths else result.anchors.transl[0, :1].copy()
+    breaks = np.cumsum([0] + [len(p.xy) for p in paths])[:-1]
+    out = {"fps": np.float64(result.completed.fps), "transl": result.final.transl,
+           "global_orient": result.final.global_orient, "pose": result.final.pose, "joints": result.joints,
+           "joint_names": np.array(body.joint_names), "actions": np.array(result.anchors.actions),
+           "anchor_frames": result.completed.anchor_frames.astype(np.int64), "path": path.astype(np.float32),
+           "path_starts": breaks.astype(np.int64), "frame_actions": result.completed.frame_actions.astype(str),
+           "seam_frames": result.completed.seam_frames.astype(np.int64),
+           "body_model": np.array(f"{body.name}/{body.topology}"), "seed": np.int64(result.seed)}
+    if export_vertices:
+        out["vertices"] = result.vertices
+        out["faces"] = body.faces.numpy().astype(np.int32)
+    return out
 
-    Concurrent writers can each merge and the last rename wins, possibly without another's sequence: a
-    collection therefore writes with `merge=False` and merges once when every room is done."""
-    path = sequence_folder(out, scene_id, sequence_id) / "report.json"
-    write_json_atomic(path, {"format": REPORT_FORMAT, "scene_id": scene_id, "sequence_id": sequence_id, **entry})
-    if merge:
-        merge_reports(out)
-    return path
+
+def _writers(result: SampleResult, pre: PreprocessedScene, config: PopulateConfig, body: BodyModel,
+             scene_mesh: trimesh.Trimesh | None, title: str) -> list[Callable[[Path], Any]]:
+    arrays = motion_arrays(result, body, config.export_vertices)
+    writers: list[Callable[[Path], Any]] = [lambda d: write_npz(d / "motion.npz", arrays)]
+    faces = body.faces.numpy()
+    if config.preview:
+        from scenemotion.render.preview import write_preview
+
+        path_xy = arrays["path"][:, :2]
+        writers.append(lambda d: write_preview(d / "preview.png", pre, path_xy, result.final.transl, result.vertices,
+                                               faces, result.completed.anchor_frames, result.anchors.actions,
+                                               title=title, fps=result.completed.fps,
+                                               global_orient=result.final.global_orient))
+    if config.glb:
+        from scenemotion.render.glb import write_animated_glb
+
+        writers.append(lambda d: write_animated_glb(d / "motion.glb", scene_mesh, faces, result.vertices,
+                                                    result.completed.fps))
+    return writers
 
 
-def merge_reports(out: Path) -> dict[str, Any]:
-    """Rebuild `<out>/report.json` from every `<scene>/<sequence>/report.json` under `out` (sorted, so the
-    merge is deterministic and any worker may run it): a scene is "failed" when any of its sequences failed."""
-    out = Path(out)
-    scenes: dict[str, dict[str, Any]] = {}
-    for path in sorted(out.glob("*/*/report.json")):
-        try:
-            rep = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            continue  # being replaced right now; the writer merges again after
-        if rep.get("format") != REPORT_FORMAT:
-            continue
-        sc = scenes.setdefault(rep["scene_id"], {"status": "ok", "error": None, "sequences": {}, "samples": []})
-        sc["sequences"][rep["sequence_id"]] = {k: rep.get(k) for k in ("status", "error", "actions", "seed", "scene",
-                                                                         "digests", "timings_s")}
-        sc["samples"].extend({"sequence_id": rep["sequence_id"], **s} for s in rep.get("samples", []))
-        if rep.get("status") != "ok":
-            sc["status"] = "failed"
-            sc["error"] = sc["error"] or rep.get("error")
-    doc = {"format": REPORT_FORMAT, "scenes": scenes,
-           "summary": {"scenes": len(scenes), "failed": sum(s["status"] != "ok" for s in scenes.values()),
-                       "samples": sum(len(s["samples"]) for s in scenes.values())}}
-    out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "report.json", doc)
-    return doc
+def write_outputs(out: Path, scene_file: Path, scene_id: str, sequence_id: str, actions: Sequence[str], seed: int,
+                  samples: list[SampleResult], pre: PreprocessedScene, config: PopulateConfig,
+                  body: BodyModel) -> list[SampleResult]:
+    """Every sample folder and the frame table of one sequence; returns the samples with their folders."""
+    mesh = None
+    if config.glb:
+        sc = load_scene(scene_file, config.preprocess.up)
+        mesh = trimesh.Trimesh(sc.vertices, sc.faces, process=False)
+    folder = sequence_folder(out, scene_id, sequence_id)
+    written = []
+    for r in samples:
+        title = f"{scene_id}: {', '.join(actions)} (sample {r.index}, seed {seed})"
+        f = write_sample_folder(folder / f"sample_{r.index}", _writers(r, pre, config, body, mesh, title))
+        written.append(dataclasses.replace(r, folder=f))
+    write_frames(out, scene_id, sequence_id, [{"sample": r.index, "transl": r.final.transl,
+                                               "global_orient": r.final.global_orient, "pose": r.final.pose,
+                                               "joints": r.joints, "frame_actions": r.completed.frame_actions}
+                                              for r in written],
+                 {"fps": config.completion.fps, "body_model": f"{body.name}/{body.topology}",
+                  "joint_names": list(body.joint_names), "scene_id": scene_id, "actions": list(actions)})
+    return written

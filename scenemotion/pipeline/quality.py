@@ -1,16 +1,24 @@
-"""Per-sample quality numbers written to report.json: physical plausibility, foot skating, continuity, anchors."""
+"""Per-sample quality numbers written to report.json (physical plausibility, foot skating, continuity,
+anchors), and `finish_sample`: the posed body and those numbers of a sample whose stages have run."""
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
 
-from scenemotion.body.base import BodyModel
+from scenemotion.anchors.sample import Anchors
+from scenemotion.body.base import BodyModel, posed_body
+from scenemotion.completion.inference import CompletedMotion
+from scenemotion.config import PopulateConfig
 from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.metrics.motion import feet_from_vertices, foot_skating, max_frame_jump_m
 from scenemotion.metrics.physical import contact, non_collision
-from scenemotion.optimize import foot_skate_m
+from scenemotion.optimize.motion import FinalMotion, detect_stance, foot_skate_m
+from scenemotion.pipeline.models import PipelineModels
+from scenemotion.pipeline.results import SampleResult
+from scenemotion.planning.plan import PlannedPath
 
 
 def sdf_of_vertices(scene: PreprocessedScene, vertices: np.ndarray, stride: int = 1) -> np.ndarray:
@@ -22,7 +30,7 @@ def sdf_of_vertices(scene: PreprocessedScene, vertices: np.ndarray, stride: int 
 def motion_quality(scene: PreprocessedScene, body: BodyModel, transl: np.ndarray, global_orient: np.ndarray,
                    pose: np.ndarray, vertices: np.ndarray, anchor_frames: np.ndarray, anchor_transl: np.ndarray,
                    fps: float, stance: np.ndarray | None = None) -> dict[str, Any]:
-    """Non-collision and contact (DESIGN "Metrics"), penetration depth, foot skating, the largest pelvis
+    """Non-collision and contact (docs/design.md, "Metrics"), penetration depth, foot skating, the largest pelvis
     jump between frames, and how far the pelvis is from each anchor at its frame.
 
     `foot_skate_mps`: mean sliding speed of the stance feet (`stance (T, 2)`, by default detected on this
@@ -44,3 +52,29 @@ def motion_quality(scene: PreprocessedScene, body: BodyModel, transl: np.ndarray
         "max_frame_jump_m": round(float(max_frame_jump_m(transl)), 5),
         "anchor_error_max_m": round(float(anchor_err.max()) if len(anchor_err) else 0.0, 6),
     }
+
+
+def finish_sample(pre: PreprocessedScene, k: int, seed: int, anchors: Anchors, paths: list[PlannedPath],
+                  completed: CompletedMotion, final: FinalMotion, config: PopulateConfig, models: PipelineModels,
+                  stage_s: dict[str, float]) -> SampleResult:
+    """The posed body and quality metrics of sample `k` whose stages have run; `stage_s` holds their timings.
+
+    The stance feet are detected once, on the completed motion, so before and after optimisation are
+    measured on the same feet."""
+    t0 = time.perf_counter()
+    joints, vertices = posed_body(models.body, final.pose, final.global_orient, final.transl)
+    t1 = time.perf_counter()
+    stance = detect_stance(models.body, pre.floor, completed.pose, completed.global_orient, completed.transl,
+                           completed.fps, config.optim).numpy()
+    metrics = motion_quality(pre, models.body, final.transl, final.global_orient, final.pose, vertices,
+                             completed.anchor_frames, anchors.transl[0], completed.fps, stance)
+    if config.optimize and final.losses_before:
+        metrics["before_optimisation"] = motion_quality(
+            pre, models.body, completed.transl, completed.global_orient, completed.pose,
+            posed_body(models.body, completed.pose, completed.global_orient, completed.transl)[1],
+            completed.anchor_frames, anchors.transl[0], completed.fps, stance)
+    metrics.update(frames=completed.n_frames, duration_s=round(completed.n_frames / completed.fps, 3),
+                   pieces=completed.pieces, path_length_m=round(float(sum(p.length_m for p in paths)), 4))
+    timings = {**stage_s, "body": round(t1 - t0, 4), "metrics": round(time.perf_counter() - t1, 4)}
+    return SampleResult(index=k, seed=seed, anchors=anchors, paths=paths, completed=completed, final=final,
+                        joints=joints, vertices=vertices, metrics=metrics, timings_s=timings)

@@ -1,91 +1,173 @@
-"""The stages of one populate sample as plain functions (anchors → paths → completion → optimisation → body).
+"""The stage bodies of one sequence: preprocess → anchors → planning → completion → optimisation → export.
 
-`populate` calls them in order; the Prefect tasks of `tasks/` wrap the same functions. Each takes the
-preprocessed scene, its config and the loaded models, and returns data (no files).
+Each body takes a `StageContext`, reads the stage before it from the context's store, computes every sample
+and puts its result into the store under the stage's content key. `populate` runs them in one process on a
+`MemoryStore`; the Prefect tasks of `tasks/` run the very same bodies, one task per stage, on the shared
+`StageStore` — so a flow's files are byte-identical to a library run. A body returns a small reference
+(`StageRef`: stage, key, where the result is, seconds per sample), never the arrays.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Sequence
+import time
+from pathlib import Path
+from typing import Any, Callable
 
-import numpy as np
-import torch
+from scenemotion.anchors.actions import check_actions
+from scenemotion.anchors.sample import sample_anchors
+from scenemotion.completion.inference import anchor_states, complete_sequence
+from scenemotion.geometry.cache import MANIFEST, SceneCache
+from scenemotion.geometry.preprocess import preprocess_scene
+from scenemotion.ids import STAGES, sample_seed, stage_seed
+from scenemotion.io.fetch import local_copy
+from scenemotion.optimize.motion import optimize_sequence
+from scenemotion.pipeline.context import StageContext
+from scenemotion.pipeline.outputs import write_outputs
+from scenemotion.pipeline.quality import finish_sample
+from scenemotion.pipeline.report import ok_entry, read_sequence_report, report_path, write_sequence_report
+from scenemotion.pipeline.request import SequenceJob
+from scenemotion.pipeline.store import StageStore
+from scenemotion.threads import single_thread
 
-from scenemotion.anchors.sample import Anchors, sample_anchors
-from scenemotion.body.base import BodyModel
-from scenemotion.completion.context import SceneSurface
-from scenemotion.completion.inference import CompletedMotion, anchor_states, complete_sequence
-from scenemotion.config import PopulateConfig
-from scenemotion.digest import sha256_json
-from scenemotion.geometry.preprocessed import PreprocessedScene
-from scenemotion.geometry.sdf_torch import TorchSDF
-from scenemotion.optimize import optimize_motion
-from scenemotion.pipeline.models import PipelineModels
-from scenemotion.planning.plan import PlannedPath, Planner
-
-
-def derive_seed(*parts: object) -> int:
-    """A seed in [0, 2³¹) from any JSON-able parts: sample k of seed s, path i of a sample, …"""
-    return int(sha256_json(list(parts))[:8], 16) % (2 ** 31)
-
-
-def run_anchors(scene: PreprocessedScene, actions: Sequence[str], seed: int, config: PopulateConfig,
-                models: PipelineModels, scene_name: str) -> Anchors:
-    """One sample of anchors for `actions` (stage 1)."""
-    return sample_anchors(scene, actions, 1, seed, config.anchors, models=models.anchors, body=models.body,
-                          scene_name=scene_name)
+StageRef = dict[str, Any]
 
 
-def run_planning(planner: Planner, anchors: Anchors, seed: int, config: PopulateConfig) -> list[PlannedPath]:
-    """One path from each anchor to the next (stage 2); path i uses seed derive_seed(seed, "path", i)."""
-    paths = []
-    for i in range(len(anchors.actions) - 1):
-        a, b = anchors.transl[0, i], anchors.transl[0, i + 1]
-        paths.append(planner.plan(a[:2], b[:2], 1, derive_seed(seed, "path", i), config.plan_method,
-                                  start_yaw=float(anchors.yaw[0, i]), goal_yaw=float(anchors.yaw[0, i + 1]))[0])
-    return paths
+def _ref(ctx: StageContext, stage: str, uri: str, seconds: list[float] | float) -> StageRef:
+    return {"stage": stage, "key": ctx.job.keys[stage], "uri": uri, "seconds": seconds}
 
 
-def run_completion(scene: PreprocessedScene, anchors: Anchors, paths: Sequence[PlannedPath], seed: int,
-                   config: PopulateConfig, models: PipelineModels, surface: SceneSurface | None = None) -> CompletedMotion:
-    """The motion through the anchors along the paths (stage 3)."""
-    states = anchor_states(anchors.actions, anchors.pose[0], anchors.global_orient[0], anchors.transl[0])
-    return complete_sequence(scene, states, paths, models.completion, models.anchors.pose, models.body,
-                             config.completion, seed, config.completion_method, surface)
+def _per_sample(ctx: StageContext, stage: str, fn: Callable[[int, int], Any]) -> tuple[list[Any], list[float]]:
+    """fn(k, sample seed) for every sample on one torch thread; (results, seconds per sample)."""
+    out, seconds = [], []
+    with single_thread():
+        for k in range(ctx.job.samples):
+            ctx.started(stage, k)
+            t = time.perf_counter()
+            out.append(fn(k, sample_seed(ctx.job.seed, k)))
+            seconds.append(round(time.perf_counter() - t, 4))
+    return out, seconds
 
 
-@dataclass(frozen=True)
-class FinalMotion:
-    """The motion after (optional) optimisation; arrays (T, ...)."""
-
-    transl: np.ndarray  #: (T, 3)
-    global_orient: np.ndarray  #: (T, 6)
-    pose: np.ndarray  #: (T, D)
-    losses_before: dict[str, float]
-    losses_after: dict[str, float]
+def _save(ctx: StageContext, stage: str, result: Any, seconds: list[float]) -> StageRef:
+    """Put a stage's per-sample results (with their timings) into the store; the reference to pass on."""
+    return _ref(ctx, stage, ctx.store.put(stage, ctx.job.keys[stage], result, {"seconds": seconds}), seconds)
 
 
-def run_optimisation(scene: PreprocessedScene, motion: CompletedMotion, config: PopulateConfig, models: PipelineModels,
-                     sdf: TorchSDF | None = None) -> FinalMotion:
-    """Adam on the whole sequence (feet, penetration, smoothness, fidelity, anchors); identity when disabled."""
-    if not config.optimize or config.optim.iterations == 0:
-        return FinalMotion(motion.transl, motion.global_orient, motion.pose, {}, {})
-    res = optimize_motion(models.body, sdf if sdf is not None else TorchSDF(scene.sdf), scene.floor, motion.pose,
-                          motion.global_orient, motion.transl, motion.anchor_frames, config.optim, motion.fps)
-    as_np = lambda x: x.detach().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)  # noqa: E731
-    return FinalMotion(as_np(res.transl).astype(np.float32), as_np(res.global_orient).astype(np.float32),
-                       as_np(res.pose).astype(np.float32), dict(res.losses_before), dict(res.losses_after))
+def preprocess(ctx: StageContext) -> StageRef:
+    """Stage 0: the scene's SDF, maps and BPS (into the scene cache when the job has one)."""
+    job, t = ctx.job, time.perf_counter()
+    pre = preprocess_scene(local_copy(job.scene, job.room.scratch), job.config.preprocess, cache_root=job.room.cache,
+                           digest=job.scene_sha256 or None)
+    ctx.scene_ = pre
+    seconds = round(time.perf_counter() - t, 4)
+    ctx.timings["preprocess"] = seconds
+    return {**_ref(ctx, "preprocess", str(pre.cache_uri or "memory"), seconds), "reused": bool(pre.cache_hit)}
 
 
-def posed_body(body: BodyModel, pose: np.ndarray, global_orient: np.ndarray, transl: np.ndarray,
-               batch: int = 512) -> tuple[np.ndarray, np.ndarray]:
-    """(joints (T, J, 3), vertices (T, V, 3)) of a motion, float32, in batches of `batch` frames."""
-    joints, verts = [], []
-    with torch.no_grad():
-        for s in range(0, len(pose), batch):
-            out = body(torch.as_tensor(pose[s:s + batch], dtype=torch.float32),
-                       torch.as_tensor(global_orient[s:s + batch], dtype=torch.float32),
-                       torch.as_tensor(transl[s:s + batch], dtype=torch.float32))
-            joints.append(out.joints.numpy()), verts.append(out.vertices.numpy())
-    return np.concatenate(joints).astype(np.float32), np.concatenate(verts).astype(np.float32)
+def anchors(ctx: StageContext) -> StageRef:
+    """Stage 1: one set of interaction anchors per sample."""
+    job, pre, models = ctx.job, ctx.scene, ctx.models
+    actions = check_actions(job.actions, models.anchors.pose.actions)
+    result, seconds = _per_sample(ctx, "anchors", lambda k, s: sample_anchors(
+        pre, actions, 1, stage_seed(s, "anchors"), job.config.anchors, models=models.anchors, body=models.body,
+        scene_name=job.scene))
+    return _save(ctx, "anchors", result, seconds)
+
+
+def planning(ctx: StageContext) -> StageRef:
+    """Stage 2: one planned path between consecutive anchors, per sample."""
+    anchors_, _ = ctx.result("anchors")
+    planner, method = ctx.planner, ctx.job.config.plan_method
+    result, seconds = _per_sample(ctx, "planning", lambda k, s: planner.plan_through(
+        anchors_[k].transl[0, :, :2], anchors_[k].yaw[0], stage_seed(s, "planning"), method))
+    return _save(ctx, "planning", result, seconds)
+
+
+def completion(ctx: StageContext) -> StageRef:
+    """Stage 3: the completed motion through the anchors along the paths, per sample."""
+    (anchors_, _), (paths, _) = ctx.result("anchors"), ctx.result("planning")
+    pre, models, config, surface = ctx.scene, ctx.models, ctx.job.config, ctx.surface
+
+    def one(k: int, s: int) -> Any:
+        a = anchors_[k]
+        states = anchor_states(a.actions, a.pose[0], a.global_orient[0], a.transl[0])
+        return complete_sequence(pre, states, paths[k], models.completion, models.anchors.pose, models.body,
+                                 config.completion, stage_seed(s, "completion"), config.completion_method, surface)
+
+    result, seconds = _per_sample(ctx, "completion", one)
+    return _save(ctx, "completion", result, seconds)
+
+
+def optimisation(ctx: StageContext) -> StageRef:
+    """Stage 4: the motion optimisation (identity when the config turns it off), per sample."""
+    motions, _ = ctx.result("completion")
+    pre, body, config, sdf = ctx.scene, ctx.models.body, ctx.job.config, ctx.sdf
+    result, seconds = _per_sample(ctx, "optimisation", lambda k, s: optimize_sequence(
+        body, sdf, pre.floor, motions[k].pose, motions[k].global_orient, motions[k].transl, motions[k].anchor_frames,
+        motions[k].fps, config.optim, enabled=config.optimize))
+    return _save(ctx, "optimisation", result, seconds)
+
+
+def export(ctx: StageContext) -> StageRef:
+    """Stage 5: posed body and metrics of every sample (kept in `ctx.samples`) and, when the job has an
+    output folder, every output file of the sequence and its report."""
+    job, t = ctx.job, time.perf_counter()
+    pre, models = ctx.scene, ctx.models
+    results = {s: ctx.result(s) for s in ("anchors", "planning", "completion", "optimisation")}
+    with single_thread():
+        samples = []
+        for k in range(job.samples):
+            ctx.started("export", k)
+            samples.append(finish_sample(pre, k, sample_seed(job.seed, k), results["anchors"][0][k],
+                                         results["planning"][0][k], results["completion"][0][k],
+                                         results["optimisation"][0][k], job.config, models,
+                                         {s: results[s][1]["seconds"][k] for s in results}))
+    t_write = time.perf_counter()
+    if job.out is not None:
+        samples = write_outputs(job.out, local_copy(job.scene, job.room.scratch), job.scene_id,  # type: ignore[arg-type]
+                                job.sequence_id, job.actions, job.seed, samples, pre, job.config, models.body)
+    ctx.timings["export"] = time.perf_counter() - t_write  # writing the files (body and metrics: per sample)
+    if ctx.started_at is not None:
+        ctx.timings["total"] = time.perf_counter() - ctx.started_at
+    digests = {"scene_sha256": pre.scene_digest, "config": job.config.digest(), "checkpoints": dict(models.digests)}
+    ctx.report = ok_entry(job, digests, ctx.timings, bool(pre.cache_hit), samples)
+    where = str(write_sequence_report(job, ctx.report, merge=ctx.merge_report)) if job.out is not None else "memory"
+    ctx.samples = samples
+    return _ref(ctx, "export", where, round(time.perf_counter() - t, 4))
+
+
+BODIES: dict[str, Callable[[StageContext], StageRef]] = {
+    "preprocess": preprocess, "anchors": anchors, "planning": planning, "completion": completion,
+    "optimisation": optimisation, "export": export}
+assert tuple(BODIES) == STAGES
+
+
+def result_exists(stage: str, job: SequenceJob) -> bool:
+    """Whether the stage's result for `job` is in the shared stores (for a collection: a rerun, or a cache
+    entry whose files are gone). Always False for a job without a stage store (`populate`)."""
+    room = job.room
+    if room.store is None:
+        return False
+    if stage == "preprocess":
+        if room.cache is None:
+            return False
+        cache = SceneCache(room.cache)
+        return bool(cache.fs.exists(f"{cache.entry(job.scene_sha256, job.config.preprocess.digest())}/{MANIFEST}"))
+    if stage == "export":
+        doc = read_sequence_report(job) if job.out is not None else None
+        if doc is None:
+            return False
+        folders = [Path(str(job.out)) / s["folder"] for s in doc.get("samples", []) if s.get("folder")]
+        return (doc.get("status") == "ok" and doc.get("stage_keys", {}).get("export") == job.keys["export"]
+                and len(folders) == job.samples and all(f.is_dir() for f in folders))
+    return StageStore(room.store).exists(stage, job.keys[stage])
+
+
+def run_stage(stage: str, ctx: StageContext, exists: bool = False) -> StageRef:
+    """Run one stage body; when the caller found its result in the stores (`exists`, see `result_exists`), the
+    reference to it instead, marked `reused` (a rerun is cheap even when Prefect has no record of it).
+    Preprocessing always runs: on a cached scene it is the cache read that the later stages need."""
+    if exists and stage != "preprocess":
+        where = str(report_path(ctx.job)) if stage == "export" else ctx.store.uri(stage, ctx.job.keys[stage])
+        return {**_ref(ctx, stage, where, 0.0), "reused": True}
+    return BODIES[stage](ctx)

@@ -5,7 +5,7 @@ Edge cost from cell p to neighbour q in direction k: its length in cells (1 or �
 for standard A*). The extra term is never negative, so the octile heuristic stays admissible and
 consistent and the search returns a least-cost path for the full cost.
 
-Speed (README, "Performance → Planning"): everything a query can reuse lives in `GridSearch` — the
+Speed (docs/performance.md, "Planning"): everything a query can reuse lives in `GridSearch` — the
 grid padded by one blocked cell with a bit mask of legal moves per cell (walkability and the corner
 rule folded in, so the inner loop has no bounds or corner tests), flat neighbour offsets, the g /
 parent / heap buffers, and a generation stamp per cell instead of clearing them per query. Costs

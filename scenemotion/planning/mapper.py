@@ -17,8 +17,9 @@ import torch
 from torch import nn
 
 from scenemotion.io.checkpoints import load_checkpoint, resolve_checkpoint_dir, save_checkpoint
-from scenemotion.threads import single_thread
+from scenemotion.nn.cvae import kl_to_standard_normal, prior_latents, reparameterise
 from scenemotion.planning.astar import DIRECTION_UNITS
+from scenemotion.threads import single_thread
 
 MODEL = "neural_mapper"
 TRAIN_HINT = "train it with `python -m scenemotion.planning.train --corpus CORPUS_DIR` (see README)"
@@ -67,18 +68,16 @@ class NeuralMapper(nn.Module):
              generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, float]]:
         ctx = self.encode_context(bps)
         mu, logvar = self.encode(ctx, direction)
-        eps = torch.randn(mu.shape, generator=generator)
-        z = mu + eps * torch.exp(0.5 * logvar)
+        z = reparameterise(mu, logvar, generator)
         expected = self.decode(ctx, z) @ self.units
         rec = ((expected - direction) ** 2).sum(1).mean()
-        kl = (-0.5 * (1 + logvar - mu**2 - logvar.exp()).sum(1)).mean()
+        kl = kl_to_standard_normal(mu, logvar)
         loss = rec + kl_weight * kl
         return loss, {"loss": float(loss.detach()), "rec": float(rec.detach()), "kl": float(kl.detach())}
 
     def sample_latents(self, n: int, seed: int) -> torch.Tensor:
         """`n` latent codes (n, latent) from N(0, I), the same for the same seed."""
-        gen = torch.Generator().manual_seed(int(seed))
-        return torch.randn((n, self.latent), generator=gen)
+        return prior_latents(n, self.latent, torch.Generator().manual_seed(int(seed)))
 
     @torch.no_grad()
     def decoder_context(self, ctx: torch.Tensor) -> torch.Tensor:

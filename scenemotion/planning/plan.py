@@ -20,12 +20,13 @@ from matplotlib.path import Path as MplPath
 from scipy import ndimage
 
 from scenemotion.config import DEFAULT_PLAN, PlanConfig
-from scenemotion.datasets.corpus.paths import PathStyle, resample, smooth_on_walkable
 from scenemotion.errors import ConfigError, UnreachableError
 from scenemotion.geometry.floor import FloorMaps
 from scenemotion.geometry.preprocessed import PreprocessedScene
+from scenemotion.ids import derive_seed
 from scenemotion.planning.astar import GridSearch
 from scenemotion.planning.mapper import NeuralMapper, load_mapper
+from scenemotion.planning.smoothing import resample, smooth_on_walkable
 from scenemotion.threads import single_thread
 
 Method = Literal["neural", "standard", "random", "shared"]
@@ -234,6 +235,14 @@ class Planner:
             out.append(self._polyline(cells, cost, s_xy, g_xy, s_off, g_off, method, seed))
         return out
 
+    def plan_through(self, points_xy: np.ndarray, yaws: np.ndarray, seed: int,
+                     method: str = "neural") -> list[PlannedPath]:
+        """One path from each of N points `(N, 2)` to the next (the anchors of a sequence, facing `yaws (N,)`):
+        N − 1 paths, path i drawn with seed `derive_seed(seed, "path", i)`."""
+        return [self.plan(points_xy[i], points_xy[i + 1], 1, derive_seed(seed, "path", i), method,
+                          start_yaw=float(yaws[i]), goal_yaw=float(yaws[i + 1]))[0]
+                for i in range(len(points_xy) - 1)]
+
     def _connected_without_avoid(self, a: np.ndarray, b: np.ndarray) -> bool:
         labels, _ = ndimage.label(self.floor.walkable, structure=np.ones((3, 3)))
         return labels[a[0], a[1]] == labels[b[0], b[1]] != 0
@@ -243,9 +252,9 @@ class Planner:
         """Cell centres → smoothed polyline (ends fixed), then straight links to the exact end points: inside
         the end cell for an end on the grid, a connector (flagged) for an off-grid anchor."""
         floor = dataclasses.replace(self.floor, walkable=self.walkable)
-        style = PathStyle(smooth_m=self.config.smooth_m, step_m=self.config.step_m)
         centres = floor.center_of(cells)
-        body = smooth_on_walkable(floor, centres, style) if len(centres) > 1 else centres
+        body = (smooth_on_walkable(floor, centres, self.config.smooth_m, self.config.step_m) if len(centres) > 1
+                else centres)
         parts, flags = [], []
         if np.linalg.norm(s_xy - body[0]) > 1e-9:
             link = resample(np.stack([s_xy, body[0]]), self.config.step_m)[:-1]

@@ -28,14 +28,14 @@ import torch
 from scipy.spatial import cKDTree
 
 from scenemotion.config import DEFAULT_PREPROCESS, _Config
-from scenemotion.datasets.corpus.store import Corpus, load_corpus, read_manifest
 from scenemotion.errors import CheckpointError, ScenemotionError
 from scenemotion.geometry.bps import bps_encode
 from scenemotion.geometry.preprocess import preprocess_scene
 from scenemotion.geometry.preprocessed import PreprocessedScene
+from scenemotion.io.corpus import Corpus, load_corpus, read_manifest
+from scenemotion.nn.fit import adam_fit
 from scenemotion.planning.astar import DIRECTION_UNITS
 from scenemotion.planning.mapper import MODEL, NeuralMapper, load_mapper, save_mapper
-from scenemotion.training import adam_fit
 
 #: angles (radians) of the 8 grid directions, the bins of the mapper's direction distribution
 _BIN_ANGLES = np.arctan2(DIRECTION_UNITS[:, 1], DIRECTION_UNITS[:, 0])
@@ -52,7 +52,8 @@ class MapperTrainConfig(_Config):
     batch: int = 256
     lr: float = 1e-3
     kl_weight: float = 1e-2  #: weight of KL against the direction reconstruction
-    symmetric: bool = True  #: also train on each clip walked backwards (same context, direction −d); see README
+    #: also train on each clip walked backwards (same context, direction −d); docs/design.md, "Stage 2: planning"
+    symmetric: bool = True
     augment: bool = True  #: also train on each clip under the 7 other symmetries of the square (exact; see module)
     seed: int = 0
 

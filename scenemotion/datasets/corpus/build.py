@@ -21,17 +21,17 @@ import torch
 
 from scenemotion.body import load_body
 from scenemotion.body.pose_code import decode, encode, rotmat_to_6d, sixd_to_rotmat
-from scenemotion.config import CorpusConfig, DEFAULT_PREPROCESS
+from scenemotion.config import DEFAULT_PREPROCESS, CorpusConfig
 from scenemotion.datasets.corpus.episodes import LABELS, RoomEpisodes
 from scenemotion.datasets.corpus.placement import Poser
-from scenemotion.datasets.corpus.store import FORMAT, MANIFEST, FrameTable, write_room
-from scenemotion.datasets.mocap import UNLABELLED, load_cmu_clips
 from scenemotion.datasets.layout import load_furniture
+from scenemotion.datasets.mocap import UNLABELLED, load_cmu_clips
 from scenemotion.datasets.rooms import make_room
 from scenemotion.digest import sha256_file, sha256_json
 from scenemotion.errors import ConfigError
 from scenemotion.geometry.preprocess import preprocess_scene
 from scenemotion.io.atomic import write_json_atomic
+from scenemotion.io.corpus import FORMAT, MANIFEST, FrameTable, write_room
 
 ProgressCallback = Callable[[str, int, int], None]
 #: room kinds that have something to lie on (a bed or a sofa), so a test room covers every action

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from scenemotion.datasets.corpus.kinematics import heading_yaw, rotations_about_x, smoothstep, two_bone_ik, yaw_matrix
-from scenemotion.datasets.corpus.paths import resample
 from scenemotion.datasets.corpus.poses import axis_rotation, stand_pose
+from scenemotion.planning.smoothing import resample
 
 
 @dataclass(frozen=True)

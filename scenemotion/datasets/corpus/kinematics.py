@@ -6,7 +6,6 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 
-
 def yaw_matrix(yaw: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotations about +z by `yaw` radians."""
     yaw = np.asarray(yaw, dtype=np.float64)

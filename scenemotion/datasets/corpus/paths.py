@@ -16,6 +16,7 @@ from scipy.sparse import csgraph
 
 from scenemotion.errors import ScenemotionError
 from scenemotion.geometry.floor import FloorMaps
+from scenemotion.planning.smoothing import smooth_on_walkable
 
 _NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
 
@@ -103,39 +104,4 @@ def corpus_path(floor: FloorMaps, start_xy: np.ndarray, goal_xy: np.ndarray, bod
     while chain[-1] != s:
         chain.append(pred[chain[-1]])
     cells = np.array([(c // ny, c % ny) for c in chain[::-1]])
-    return smooth_on_walkable(floor, floor.center_of(cells), style)
-
-
-def resample(polyline: np.ndarray, step_m: float) -> np.ndarray:
-    """The polyline (P, 2) resampled at equal arc length `step_m` (end points kept)."""
-    seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    if s[-1] == 0:
-        return polyline[:1].copy()
-    n = max(2, int(np.ceil(s[-1] / step_m)) + 1)
-    t = np.linspace(0.0, s[-1], n)
-    return np.stack([np.interp(t, s, polyline[:, k]) for k in range(2)], axis=1)
-
-
-def smooth_on_walkable(floor: FloorMaps, polyline: np.ndarray, style: PathStyle) -> np.ndarray:
-    """Gaussian-smooth the polyline with ends fixed, halving the smoothing until every sample is walkable."""
-    dense = resample(polyline, style.step_m)
-    sigma = style.smooth_m / style.step_m
-    while sigma >= 0.5:
-        smooth = np.stack([ndimage.gaussian_filter1d(dense[:, k], sigma, mode="nearest") for k in range(2)], axis=1)
-        # blend back to the exact ends over one smoothing width
-        ramp = np.clip(np.minimum(np.arange(len(dense)), np.arange(len(dense))[::-1]) / (2 * sigma), 0, 1)[:, None]
-        smooth = ramp * smooth + (1 - ramp) * dense
-        if on_walkable(floor, smooth).all():
-            return resample(smooth, style.step_m)
-        sigma /= 2
-    return dense
-
-
-def on_walkable(floor: FloorMaps, xy: np.ndarray) -> np.ndarray:
-    """Whether each point (N, 2) lies on a walkable cell."""
-    ij = floor.cell_of(xy)
-    inside = (ij >= 0).all(axis=1) & (ij < np.array(floor.walkable.shape)).all(axis=1)
-    out = np.zeros(len(xy), dtype=bool)
-    out[inside] = floor.walkable[ij[inside, 0], ij[inside, 1]]
-    return out
+    return smooth_on_walkable(floor, floor.center_of(cells), style.smooth_m, style.step_m)

@@ -10,6 +10,9 @@ import numpy as np
 from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.io.atomic import atomic_path
 
+#: the colour of each action in every figure (anchor plots, previews)
+ACTION_COLORS = {"stand": "tab:blue", "walk": "tab:cyan", "squat": "tab:purple", "sit": "tab:red", "lie": "tab:orange"}
+
 
 def room_axes(scene: PreprocessedScene) -> tuple[Any, Any, tuple[float, float, float, float]]:
     """A matplotlib figure and axes showing surface height above the floor (grey) and the walkable

@@ -1,8 +1,8 @@
 """Preview PNG of one synthesized sample: top view of the room with the path, pelvis track and body
 footprints, and a strip of side views of the body at each anchor with the nearby scene.
 
-Last step of the pipeline (outputs), next to the animated .glb (`scenemotion.io.glb`). Drawn with
-matplotlib (Agg) on the shared top-down map (`scenemotion.topdown.room_axes`), written atomically.
+Last step of the pipeline (outputs), next to the animated .glb (`scenemotion.render.glb`). Drawn with
+matplotlib (Agg) on the shared top-down map (`scenemotion.render.topdown.room_axes`), written atomically.
 """
 
 from __future__ import annotations
@@ -15,11 +15,9 @@ import numpy as np
 
 from scenemotion.errors import BodyInputError, ConfigError
 from scenemotion.geometry.preprocessed import PreprocessedScene
-from scenemotion.io.glb import vertex_normals
-from scenemotion.topdown import room_axes, save_figure
+from scenemotion.render.glb import vertex_normals
+from scenemotion.render.topdown import ACTION_COLORS, room_axes, save_figure
 
-#: same colours as the anchor plots (`scenemotion.anchors.plot`)
-ACTION_COLORS = {"stand": "tab:blue", "walk": "tab:cyan", "squat": "tab:purple", "sit": "tab:red", "lie": "tab:orange"}
 BODY_RGB = np.array([0.85, 0.45, 0.25])
 #: side views show this much around the pelvis: ± half width sideways, floor − 0.1 m to floor + height
 SIDE_HALF_WIDTH_M = 1.1

@@ -46,6 +46,8 @@ _COMPONENT_DTYPES = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uin
 _TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 
 DEFAULT_BODY_COLOR = (0.85, 0.45, 0.25, 1.0)
+#: `asset.generator` of every file: the writer's first module name, kept so that files stay byte-identical
+GENERATOR = "scenemotion.io.glb"
 DEFAULT_SCENE_COLOR = (0.78, 0.78, 0.76, 1.0)
 
 
@@ -265,7 +267,7 @@ def write_animated_glb(path: str | Path, scene_mesh: Any | None, body_faces: np.
     body_node = len(nodes) - 1
 
     doc: dict[str, Any] = {
-        "asset": {"version": "2.0", "generator": "scenemotion.io.glb",
+        "asset": {"version": "2.0", "generator": GENERATOR,
                   "extras": {"fps": float(fps), "frame_indices": [int(i) for i in idx],
                              "up": "source world is z-up; node 'world_z_up' rotates it to glTF y-up"}},
         "scene": 0,

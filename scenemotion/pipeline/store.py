@@ -2,7 +2,7 @@
 
     <root>/stages/<stage>/<key>.npz
 
-`key` is a content digest of everything the result depends on (`stage_key`), so the file name says
+`key` is a content digest of everything the result depends on (`scenemotion.ids.stage_key`), so the file name says
 what is inside and any worker that can reach `root` (a shared folder, `s3://bucket/prefix`, …) can
 read a result another worker wrote. A result is written under a temporary name and moved into place,
 so a reader never sees half a file. Results are dataclasses of numpy arrays and JSON scalars
@@ -14,33 +14,24 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
-import shutil
 import typing
 import uuid
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import fsspec
-from fsspec.implementations.local import LocalFileSystem
 import numpy as np
 
 from scenemotion.anchors.sample import Anchors
 from scenemotion.completion.inference import CompletedMotion
-from scenemotion.digest import sha256_json
 from scenemotion.errors import CacheCorruptError
-from scenemotion.pipeline.stages import FinalMotion
+from scenemotion.optimize.motion import FinalMotion
 from scenemotion.planning.plan import PlannedPath
 
 FORMAT = "scenemotion.stage-result/1"
 _CLASSES: dict[str, type] = {c.__name__: c for c in (Anchors, PlannedPath, CompletedMotion, FinalMotion)}
 _EPOCH = (1980, 1, 1, 0, 0, 0)
-
-
-def stage_key(stage: str, version: int, **inputs: Any) -> str:
-    """The 24-hex-digit key of a stage result from JSON-able inputs: upstream keys, config digests, seed,
-    checkpoint sha256s. Never arrays: equal inputs give equal keys on every machine."""
-    return sha256_json({"stage": stage, "version": version, **inputs})[:24]
 
 
 def _pack(obj: Any, prefix: str, arrays: dict[str, np.ndarray]) -> Any:
@@ -111,6 +102,41 @@ def unpack_result(data: bytes, where: str) -> tuple[Any, dict[str, Any]]:
                                 "delete it and run again to recompute it") from exc
 
 
+class Store(Protocol):
+    """Where a sequence's stage results go: `StageStore` (files, shared by workers) or `MemoryStore`."""
+
+    def uri(self, stage: str, key: str) -> str: ...
+
+    def exists(self, stage: str, key: str) -> bool: ...
+
+    def put(self, stage: str, key: str, value: Any, meta: dict[str, Any] | None = None) -> str: ...
+
+    def get(self, stage: str, key: str) -> tuple[Any, dict[str, Any]]: ...
+
+
+class MemoryStore:
+    """Stage results kept as objects in this process (what `populate` uses: nothing is packed or written)."""
+
+    def __init__(self) -> None:
+        self._items: dict[tuple[str, str], tuple[Any, dict[str, Any]]] = {}
+
+    def uri(self, stage: str, key: str) -> str:
+        return f"memory-store:{stage}/{key}"
+
+    def exists(self, stage: str, key: str) -> bool:
+        return (stage, key) in self._items
+
+    def put(self, stage: str, key: str, value: Any, meta: dict[str, Any] | None = None) -> str:
+        self._items[(stage, key)] = (value, {"stage": stage, "key": key, **(meta or {})})
+        return self.uri(stage, key)
+
+    def get(self, stage: str, key: str) -> tuple[Any, dict[str, Any]]:
+        try:
+            return self._items[(stage, key)]
+        except KeyError:
+            raise CacheCorruptError(f"stage result {self.uri(stage, key)} was never computed in this process") from None
+
+
 class StageStore:
     """Stage results under a local folder or an fsspec URI (`s3://…`, `gs://…`, `file://…`)."""
 
@@ -150,40 +176,3 @@ class StageStore:
             raise CacheCorruptError(f"stage result {self.fs.unstrip_protocol(path)} is missing; run the "
                                     f"flow again (its cache entry is refreshed when the file is gone)") from exc
         return unpack_result(data, self.fs.unstrip_protocol(path))
-
-
-def _version_of(fs: fsspec.AbstractFileSystem, path: str) -> list[Any]:
-    """What changes when a remote object changes: size and whichever of ETag / mtime the store reports."""
-    info = fs.info(path)
-    return [info.get("size"), info.get("ETag") or info.get("etag") or info.get("md5Hash"),
-            str(info.get("LastModified") or info.get("mtime") or info.get("updated") or "")]
-
-
-def local_copy(uri: str | Path, scratch: str | Path) -> Path:
-    """A local path for `uri`: the path itself for local files, else a download into `scratch`, named by
-    the URI and the object's size / ETag / modification time (a changed object is fetched again), with
-    its `.labels.json` sidecar; mesh and sidecar arrive together (staged, then one rename)."""
-    fs, path = fsspec.core.url_to_fs(str(uri))
-    if isinstance(fs, LocalFileSystem):
-        return Path(path)
-    if not fs.exists(path):
-        raise FileNotFoundError(f"scene {uri} does not exist")
-    folder = Path(scratch) / "inputs" / sha256_json([str(uri), _version_of(fs, path)])[:16]
-    target = folder / Path(path).name
-    if not target.exists():
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        staging = folder.with_name(f".{folder.name}.tmp-{uuid.uuid4().hex[:8]}")
-        staging.mkdir()
-        try:
-            fs.get_file(path, str(staging / target.name))
-            sidecar = path.rsplit(".", 1)[0] + ".labels.json"  # see geometry.scene.labels_path_for
-            if fs.exists(sidecar):
-                fs.get_file(sidecar, str(staging / (target.stem + ".labels.json")))
-            try:
-                staging.rename(folder)
-            except OSError:  # another process brought the same version first
-                pass
-        finally:
-            if staging.exists():
-                shutil.rmtree(staging, ignore_errors=True)
-    return target

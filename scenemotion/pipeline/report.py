@@ -1,0 +1,112 @@
+"""The report schema: one `report.json` per sequence and the merged `<out>/report.json` (format
+`scenemotion.report/1`), the same whether `populate` or a collection wrote it.
+
+    <out>/<scene_id>/<sequence_id>/report.json   status ("ok" / "failed"), error, digests, timings, samples
+    <out>/report.json                            every sequence report of `<out>`, merged per scene
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence
+
+from scenemotion.io.atomic import write_json_atomic
+from scenemotion.pipeline.outputs import sequence_folder
+
+if TYPE_CHECKING:  # annotations only
+    from scenemotion.pipeline.request import SequenceJob
+    from scenemotion.pipeline.results import SampleResult
+
+REPORT_FORMAT = "scenemotion.report/1"
+
+
+def report_path(job: SequenceJob) -> Path:
+    """`<out>/<scene_id>/<sequence_id>/report.json` of a job that writes outputs."""
+    return sequence_folder(str(job.out), job.scene_id, job.sequence_id) / "report.json"
+
+
+def sequence_base(job: SequenceJob) -> dict[str, Any]:
+    """The fields every report entry of a sequence starts with."""
+    return {"scene": job.scene, "actions": list(job.actions), "seed": int(job.seed),
+            "samples_requested": int(job.samples), "config_digest": job.config.digest()}
+
+
+def ok_entry(job: SequenceJob, digests: dict[str, Any], timings: dict[str, float], cache_hit: bool,
+             samples: Sequence[SampleResult]) -> dict[str, Any]:
+    """This sequence's entry of report.json when every stage ran: digests, timings, stage keys and every
+    sample's metrics, timings and folder (relative to `out`)."""
+    out = Path(str(job.out)) if job.out is not None else None
+    return {**sequence_base(job), "status": "ok", "error": None, "digests": digests,
+            "timings_s": {k: round(v, 4) for k, v in timings.items()},
+            "preprocess_cache_hit": cache_hit,
+            "samples": [{"sample": r.index, "seed": r.seed, "digests": digests, "metrics": r.metrics,
+                         "timings_s": r.timings_s,
+                         "folder": str(r.folder.relative_to(out)) if (r.folder and out) else None}
+                        for r in samples],
+            "stage_keys": dict(job.keys)}
+
+
+def failed_entry(job: SequenceJob, exc: BaseException | str) -> dict[str, Any]:
+    """This sequence's entry of report.json when a stage raised `exc` (or died with the message `exc`)."""
+    error = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
+    return {**sequence_base(job), "status": "failed", "error": error, "samples": []}
+
+
+def write_sequence_report(job: SequenceJob, entry: dict[str, Any], merge: bool = True) -> Path:
+    """The job's `report.json`, then (with `merge`) the merged `<out>/report.json`.
+
+    Concurrent writers can each merge and the last rename wins, possibly without another's sequence: a
+    collection therefore writes with `merge=False` and merges once when every room is done."""
+    path = report_path(job)
+    write_json_atomic(path, {"format": REPORT_FORMAT, "scene_id": job.scene_id, "sequence_id": job.sequence_id,
+                             **entry})
+    if merge:
+        merge_reports(Path(str(job.out)))
+    return path
+
+
+def record_failure(job: SequenceJob, exc: BaseException | str, merge: bool) -> None:
+    """The sequence's report says "failed" with the error; its earlier outputs, if any, are kept as they are.
+    Nothing is raised when the report itself cannot be written (the caller holds the error)."""
+    if job.out is None:
+        return
+    try:
+        write_sequence_report(job, failed_entry(job, exc), merge=merge)
+    except Exception:  # noqa: BLE001 — the outcome still carries the error; the report cannot be written
+        pass
+
+
+def read_sequence_report(job: SequenceJob) -> dict[str, Any] | None:
+    """The job's report.json, or None when it is missing or unreadable."""
+    try:
+        return json.loads(report_path(job).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def merge_reports(out: Path) -> dict[str, Any]:
+    """Rebuild `<out>/report.json` from every `<scene>/<sequence>/report.json` under `out` (sorted, so the
+    merge is deterministic and any worker may run it): a scene is "failed" when any of its sequences failed."""
+    out = Path(out)
+    scenes: dict[str, dict[str, Any]] = {}
+    for path in sorted(out.glob("*/*/report.json")):
+        try:
+            rep = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue  # being replaced right now; the writer merges again after
+        if rep.get("format") != REPORT_FORMAT:
+            continue
+        sc = scenes.setdefault(rep["scene_id"], {"status": "ok", "error": None, "sequences": {}, "samples": []})
+        sc["sequences"][rep["sequence_id"]] = {k: rep.get(k) for k in ("status", "error", "actions", "seed", "scene",
+                                                                         "digests", "timings_s")}
+        sc["samples"].extend({"sequence_id": rep["sequence_id"], **s} for s in rep.get("samples", []))
+        if rep.get("status") != "ok":
+            sc["status"] = "failed"
+            sc["error"] = sc["error"] or rep.get("error")
+    doc = {"format": REPORT_FORMAT, "scenes": scenes,
+           "summary": {"scenes": len(scenes), "failed": sum(s["status"] != "ok" for s in scenes.values()),
+                       "samples": sum(len(s["samples"]) for s in scenes.values())}}
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "report.json", doc)
+    return doc
