@@ -1,6 +1,7 @@
 """Preprocessing speed and SDF sign quality, side by side with the raw libraries, in one run.
 
-For the shipped sample rooms and one ≥150k-face room, prints per room: the time of each
+For the shipped sample rooms, one ≥150k-face room and one scan-like shell of ~500k faces (one-sided
+walls, holes, noise: `scenemotion.datasets.scan`), prints per room: the time of each
 preprocessing step, the raw open3d distance + libigl winding-number SDF on the same grid (the
 winding number at every voxel), the open3d ray-parity SDF, the sign errors of ours, of the raw
 winding number and of ray parity against the exact winding number (libigl `winding_number`, no
@@ -40,6 +41,20 @@ def build_big_room(out_dir: Path, min_faces: int) -> Path:
         mesh = mesh.subdivide()
     path = out_dir / f"apartment_{len(mesh.faces) // 1000}k.ply"
     mesh.export(path)
+    return path
+
+
+def build_big_scan(out_dir: Path) -> Path:
+    """A scan-like shell of an apartment (make-room seed 11) with the default scan settings: ~500k faces."""
+    from scenemotion.datasets.scan import make_scan_room
+
+    files = make_scan_room("apartment", 11, out_dir)
+    import trimesh
+
+    faces = len(trimesh.load(files.mesh, process=False).faces)
+    path = out_dir / f"apartment_scan_{faces // 1000}k.ply"
+    files.mesh.rename(path)
+    files.labels.rename(path.with_name(path.stem + ".labels.json"))
     return path
 
 
@@ -108,15 +123,19 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=3000, help="voxels checked against the exact winding number")
     parser.add_argument("--big-faces", type=int, default=150_000, help="face count of the large room")
     parser.add_argument("--skip-big", action="store_true")
+    parser.add_argument("--skip-scan", action="store_true", help="leave out the ~500k-face scan-like shell")
+    parser.add_argument("--only-scan", action="store_true", help="measure the scan-like shell only")
     parser.add_argument("--repeat", type=int, default=1,
                         help="measure each room this many times, alternating ours and the baselines; keep the fastest")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp)
-        rooms = sorted((REPO / "data" / "scenes").glob("*.ply"))
-        if not args.skip_big:
+        rooms = [] if args.only_scan else sorted((REPO / "data" / "scenes").glob("*.ply"))
+        if not args.skip_big and not args.only_scan:
             rooms.append(build_big_room(tmp_path, args.big_faces))
+        if not args.skip_scan:
+            rooms.append(build_big_scan(tmp_path))
         rows = []
         for room in rooms:
             runs = []
@@ -129,7 +148,7 @@ def main() -> None:
             rows.append((room.stem, ours, base))
             print(f"measured {room.stem}", file=sys.stderr)
 
-    steps = ("load", "distance", "sign", "floor", "bps", "write")
+    steps = ("load", "distance", "sign", "floor", "room", "bps", "write")
     header = ["room", "faces", "grid points", *steps, "total", "raw o3d+igl SDF", "total / raw",
               "parity SDF", "sign errors ours / fwn / parity (of N)", "ours≠fwn voxels", "fwn≠parity voxels", "peak RSS MB"]
     print("| " + " | ".join(header) + " |")

@@ -54,6 +54,11 @@ def _user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
+#: the `--seal-holes` option of the commands that preprocess scenes
+SEAL_OPTION = typer.Option(DEFAULT_PREPROCESS.seal_holes_m, "--seal-holes", help="Openings up to this diameter "
+                           "(metres) in walls and floors do not join the room to what is behind them (scan holes).")
+
+
 @app.command()
 @_user_errors
 def preprocess(
@@ -61,11 +66,12 @@ def preprocess(
     up: str = typer.Option("z", "--up", help="Up axis of the input files: z or y."),
     cache: str = cache_option(),
     voxel: float = typer.Option(DEFAULT_PREPROCESS.voxel_m, "--voxel", help="SDF voxel size in metres."),
+    seal_holes: float = SEAL_OPTION,
 ) -> None:
-    """Preprocess scenes into the cache: SDF grid, floor and walkability maps, BPS features."""
+    """Preprocess scenes into the cache: SDF grid, the room's free space, floor and walkability maps, BPS."""
     from scenemotion.geometry.preprocess import STEPS, preprocess_scene
 
-    config = DEFAULT_PREPROCESS.replace(up=_up_axis(up), voxel_m=voxel)
+    config = DEFAULT_PREPROCESS.replace(up=_up_axis(up), voxel_m=voxel, seal_holes_m=seal_holes)
     for scene in scenes:
         with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn(),
                       console=err_console, transient=True, disable=not err_console.is_terminal) as progress:
@@ -109,8 +115,12 @@ def make_room_command(
     kind: str = typer.Option(..., "--kind", help="living, bedroom, office, dining or apartment."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
     out: Path = typer.Option(Path("rooms"), "--out", help="Output folder."),
+    scan: bool = typer.Option(False, "--scan", help="Also write the room as a scanner would capture it: one-sided "
+                              "walls and floor facing the room, furniture without its hidden faces, holes up to "
+                              "20 cm, 5 mm vertex noise (<kind>_<seed>_scan.*)."),
+    no_ceiling: bool = typer.Option(False, "--no-ceiling", help="With --scan: leave the scan without a ceiling."),
 ) -> None:
-    """Build a furnished room: mesh (PLY), semantics sidecar and furniture JSON."""
+    """Build a furnished room: mesh (PLY), semantics sidecar and furniture JSON (and with --scan its scan)."""
     import warnings
 
     from scenemotion.datasets.rooms import make_room
@@ -118,11 +128,18 @@ def make_room_command(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         files = make_room(kind, seed, out)
+        if scan:
+            from scenemotion.config import DEFAULT_SCAN
+            from scenemotion.datasets.scan import scan_room
+
+            scanned = scan_room(files.mesh, out, seed, DEFAULT_SCAN.replace(ceiling=not no_ceiling))
     for w in caught:
         err_console.print(f"[yellow]warning:[/] {w.message}")
     if files.used_primitives:
         err_console.print("[yellow]note:[/] furniture built from primitives (sweethome3d-furniture not found)")
     console.print(f"mesh       {files.mesh}\nsemantics  {files.labels}\nfurniture  {files.furniture}")
+    if scan:
+        console.print(f"scan       {scanned.mesh}\n           {scanned.labels}")
 
 
 corpus_app = typer.Typer(add_completion=False, no_args_is_help=True, help="The training corpus.")
@@ -257,6 +274,7 @@ def populate_command(
     completion_method: str = typer.Option("ours", "--completion-method", help="ours, ours_star or linear."),
     no_preview: bool = typer.Option(False, "--no-preview", help="Skip preview.png."),
     no_glb: bool = typer.Option(False, "--no-glb", help="Skip motion.glb."),
+    seal_holes: float = SEAL_OPTION,
 ) -> None:
     """The whole pipeline: people doing ACTIONS in SCENE — anchors, paths, completed and optimised motion."""
     import time
@@ -265,7 +283,7 @@ def populate_command(
     from scenemotion.pipeline.populate import populate
 
     config = DEFAULT_POPULATE.replace(
-        preprocess=DEFAULT_PREPROCESS.replace(up=_up_axis(up)), plan_method=plan_method,
+        preprocess=DEFAULT_PREPROCESS.replace(up=_up_axis(up), seal_holes_m=seal_holes), plan_method=plan_method,
         completion_method=completion_method, optimize=not no_optimize, export_vertices=export_vertices,
         preview=not no_preview, glb=not no_glb)
     if checkpoints:
@@ -364,13 +382,16 @@ def collection_command(
     no_glb: bool = typer.Option(False, "--no-glb", help="Skip motion.glb."),
     keep_server: bool = typer.Option(False, "--keep-server", help="Leave a Prefect server this command started "
                                      "running (its UI stays up; the next run reuses it)."),
+    seal_holes: float = SEAL_OPTION,
 ) -> None:
     """Populate many rooms on Dask workers, one room per unit of work, cached and resumable (Prefect)."""
     from scenemotion.ids import STAGES as STAGE_ORDER
 
     with _orchestration():
         from flows.collection import run_collection
-    overrides = {"optimize": not no_optimize, "preview": not no_preview, "glb": not no_glb}
+    overrides = {"optimize": not no_optimize, "preview": not no_preview, "glb": not no_glb,
+                 **({"preprocess": {"seal_holes_m": seal_holes}} if seal_holes != DEFAULT_PREPROCESS.seal_holes_m
+                    else {})}
     state, summary = run_collection(scenes, actions, samples, seed, str(out), cache, workers,
                                     dask_address, overrides, str(checkpoints) if checkpoints else None, _up_axis(up),
                                     keep_server, on_server=lambda s: console.print(f"Prefect UI {s.ui}"))

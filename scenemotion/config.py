@@ -49,6 +49,9 @@ class PreprocessConfig(_Config):
     body_height_m: float = 1.7  #: height of that cylinder above the floor
     step_m: float = 0.1  #: the cylinder starts this far above the floor (thresholds, rugs)
     floor_tolerance_m: float = 0.05  #: ground within this of the floor level counts as floor
+    #: openings up to this diameter in walls and floors (scan holes) do not join the room to what lies behind
+    #: them; free space narrower than this is only kept where it opens onto the room (docs/design.md)
+    seal_holes_m: float = 0.2
     surface_top_m: float = 1.6  #: the surface-height map looks down from this height above the floor
     bps_points: int = 1024  #: basis points per BPS feature (the paper uses 10^4; see docs/design.md, "Preprocessing")
     bps_stride_m: float = 0.2  #: BPS features at every cell of this stride that has ground below
@@ -63,6 +66,8 @@ class PreprocessConfig(_Config):
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"PreprocessConfig.{name}={getattr(self, name)!r}: must be > 0")
+        if not 0 < self.seal_holes_m <= 1.0:
+            raise ConfigError(f"PreprocessConfig.seal_holes_m={self.seal_holes_m!r}: give a diameter in (0, 1] m")
         if self.pad_m < 0 or self.step_m < 0:
             raise ConfigError("PreprocessConfig.pad_m and step_m must be >= 0")
         if self.step_m >= self.body_height_m:
@@ -87,8 +92,24 @@ class RoomConfig(_Config):
     library: str = "BlendSwap-CC-0"  #: which Sweet Home 3D library to draw furniture from
 
 
+@dataclass(frozen=True)
+class ScanConfig(_Config):
+    """A furnished room turned into a scan-like shell (`scenemotion make-room --scan`): what a depth scanner
+    standing in the room would capture, with the flaws of real scans (Matterport, ScanNet, PROX)."""
+
+    viewpoints: int = 48  #: scanner positions on the free floor of the room(s)
+    rays_per_viewpoint: int = 60_000  #: a face is kept when a ray from some viewpoint hits it first
+    viewpoint_heights_m: tuple[float, ...] = (0.6, 1.2, 1.7)  #: heights above the floor the scanner stands at
+    max_edge_m: float = 0.05  #: faces are subdivided to this edge length first (holes, noise and visibility per patch)
+    holes_per_m2: float = 0.25  #: holes punched per m² of wall and floor surface
+    max_hole_diameter_m: float = 0.2  #: hole diameters are drawn uniformly in [0, this]
+    noise_m: float = 0.005  #: standard deviation of the Gaussian vertex noise
+    ceiling: bool = True  #: add the ceiling a scanner sees (False: an open top, as many scans have)
+
+
 DEFAULT_PREPROCESS = PreprocessConfig()
 DEFAULT_ROOM = RoomConfig()
+DEFAULT_SCAN = ScanConfig()
 
 
 @dataclass(frozen=True)

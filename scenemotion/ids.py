@@ -20,8 +20,9 @@ from scenemotion.digest import sha256_json
 #: the stages of a sequence in order; each depends on the one before it
 STAGES = ("preprocess", "anchors", "planning", "completion", "optimisation", "export")
 
-#: bump a stage's version when its code gives other results for the same inputs (reprocesses it and all after)
-STAGE_VERSIONS = {"preprocess": 1, "anchors": 1, "planning": 1, "completion": 1, "optimisation": 1, "export": 1}
+#: bump a stage's version when its code gives other results for the same inputs (reprocesses it and all after);
+#: preprocess 2: the room's free space (outside of the room solid)
+STAGE_VERSIONS = {"preprocess": 2, "anchors": 1, "planning": 1, "completion": 1, "optimisation": 1, "export": 1}
 
 
 def scene_id_of(scene: str | Path) -> str:

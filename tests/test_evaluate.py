@@ -59,7 +59,10 @@ def test_every_table_has_every_method_with_sane_values(quick_run) -> None:
     ceiling = math.log(min(s["kmeans_k"], s["anchors_per_action"]))
     for r in t1["rows"]:
         assert 0 <= r["anchor_entropy"] <= ceiling + 1e-9 and 0 <= r["position_entropy"] <= ceiling + 1e-9
-        assert r["anchor_cluster"] >= r["position_cluster"] >= 0  # (θ, t, φ) adds the pose to (t, φ)
+        # (θ, t, φ) adds the pose to (t, φ): for one clustering the distances can only grow, but each feature
+        # set gets its own K-means (10 seeded restarts, optimising squared error, reported as mean distance),
+        # so the two are compared with a margin
+        assert r["anchor_cluster"] >= 0.9 * r["position_cluster"] and r["position_cluster"] >= 0
         for key in ("non_collision", "contact", "contact_2cm", "sit_over_seat", "lie_over_bed"):
             assert 0 <= r[key] <= 1, key
     assert sum(np.isclose(np.sum(r["mean_cluster_sizes"]), 1.0) for r in t1["rows"]) == len(t1["rows"])

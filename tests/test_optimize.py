@@ -208,11 +208,12 @@ def test_zero_iterations_return_the_input(body, scene, sdf, spoiled, anchors):
 # ---- losses, lookups and the subset forward ---------------------------------------------------
 
 def test_floor_penetration_counts_in_full_below_a_thin_slab(scene, sdf):
-    """The shell's floor slab is 10 cm thick: 8 cm down, its SDF says 2 cm deep; the loss says 8 cm."""
+    """The shell's floor slab is 10 cm thick: 8 cm down, the room's SDF and the loss both say 8 cm (a plain
+    mesh distance would say 2 cm there, to the slab's underside)."""
     ground = GroundHeight.from_floor(scene.floor)
     p = torch.tensor([[1.0, 0.6, scene.floor.floor_z - 0.08], [1.0, 0.6, scene.floor.floor_z + 0.3]])
     d = sdf(p)
-    assert -0.04 < float(d[0]) < 0.0
+    assert -0.10 < float(d[0]) < -0.06
     depth = penetration_depth(d, p[:, 2] - ground(p[:, :2]))
     assert abs(float(depth[0]) - 0.08) < 0.01 and float(depth[1]) == 0.0
     # resting parts may sink by their tolerance before they count

@@ -121,7 +121,7 @@ def _physical(room: LoadedRoom, cell: _Cell, config: PopulateConfig, motion: Com
     sdf = vertex_sdf(room.lookup, vertices)
     skate = foot_skate_m(room.models.body, room.scene.floor, motion.pose, motion.global_orient, motion.transl, fps,
                          stance=stance, config=config.optim)
-    cell.phys.add(sdf, skate)
+    cell.phys.add(sdf, skate, room.scene.sdf.region_at(vertices))
     return sdf
 
 
@@ -219,7 +219,7 @@ def reference_stats(room: LoadedRoom, frames: Corpus, config: PopulateConfig,
         _, verts = posed_body(room.models.body, pose, orient, transl)
         skate = foot_skate_m(room.models.body, room.scene.floor, pose, orient, transl, fps, config=config.optim) \
             if len(r) > 1 else None
-        phys.add(vertex_sdf(room.lookup, verts), skate)
+        phys.add(vertex_sdf(room.lookup, verts), skate, room.scene.sdf.region_at(verts))
     return gauss, phys
 
 

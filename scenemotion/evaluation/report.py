@@ -135,9 +135,10 @@ def table3_markdown(t3: dict[str, Any], s: dict[str, Any]) -> list[str]:
               "Over the optimised pairs; non-collision and contact pooled over frames, in %; contact (PSI/PLACE) = "
               "any vertex inside the scene, contact 2 cm = any vertex within 2 cm of a surface; stance foot skate "
               "(m/s, stance detected before optimisation, the same feet after) averaged over motions; penetration "
-              "mean over vertices and frames (mm).", ""]
+              "mean over vertices and frames (mm); outside room = frames with a vertex behind a wall, under the "
+              "floor or beyond the scanned area, in %.", ""]
     keys = (("non_collision", _pct, 2), ("contact", _pct, 2), ("contact_2cm", _pct, 2), ("skate_mps", None, 4),
-            ("penetration_m", lambda v: None if v is None else 1e3 * v, 3))
+            ("penetration_m", lambda v: None if v is None else 1e3 * v, 3), ("outside_room", _pct, 2))
 
     def cells(wo: dict, w: dict | None) -> list[str]:
         out = []
@@ -153,10 +154,11 @@ def table3_markdown(t3: dict[str, Any], s: dict[str, Any]) -> list[str]:
     for dataset, methods in paper.PHYSICAL.items():
         for m, v in methods.items():
             rows.append([f"*{m} (paper, {dataset})*", fmt(v["non_collision"][0]), fmt(v["non_collision"][1]),
-                         fmt(v["contact"][0]), fmt(v["contact"][1])] + ["–"] * 6 +
+                         fmt(v["contact"][0]), fmt(v["contact"][1])] + ["–"] * 8 +
                         [f"user study {v['user_study']}" if "user_study" in v else f"APD {_pair(*v['apd'])}"])
     lines += _table(["Method", "non-collision % w/o ↑", "w/ ↑", "contact % w/o ↑", "w/ ↑", "contact 2 cm % w/o", "w/",
-                     "foot skate m/s w/o ↓", "w/ ↓", "penetration mm w/o ↓", "w/ ↓", "motions (frames)"], rows)
+                     "foot skate m/s w/o ↓", "w/ ↓", "penetration mm w/o ↓", "w/ ↓", "outside room % w/o ↓", "w/ ↓",
+                     "motions (frames)"], rows)
     if t3["skipped"]:
         lines += ["", f"Skipped anchor-pair candidates ({len(t3['skipped'])}): " + "; ".join(t3["skipped"][:10]) +
                   (" …" if len(t3["skipped"]) > 10 else "")]

@@ -11,7 +11,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from scenemotion.metrics import contact_per_frame, frechet_distance, non_collision_per_frame
+from scenemotion.metrics import contact_per_frame, frechet_distance, non_collision_per_frame, outside_room_per_frame
 from scenemotion.metrics.physical import CONTACT_THRESHOLD_M
 
 
@@ -75,12 +75,16 @@ class PhysicalSums:
     contact: float = 0.0
     contact_2cm: float = 0.0
     penetration_m: float = 0.0
+    outside_room: float = 0.0  #: frames with a vertex outside the room (behind a wall, under the floor)
     skate_mps: list[float] = field(default_factory=list)
 
-    def add(self, sdf: np.ndarray, skate_mps: float | None) -> None:
-        """One motion: `sdf (T, V)` scene SDF at every body vertex of each frame; its foot skate (m/s)."""
+    def add(self, sdf: np.ndarray, skate_mps: float | None, regions: np.ndarray | None = None) -> None:
+        """One motion: `sdf (T, V)` scene SDF at every body vertex of each frame, its foot skate (m/s), and the
+        room region of every vertex (`regions (T, V)`, `geometry.room` codes) when known."""
         self.frames += len(sdf)
         self.motions += 1
+        if regions is not None:
+            self.outside_room += float(outside_room_per_frame(regions).sum())
         self.non_collision += float(non_collision_per_frame(sdf).sum())
         self.contact += float(contact_per_frame(sdf).sum())
         self.contact_2cm += float(contact_per_frame(sdf, CONTACT_THRESHOLD_M).sum())
@@ -91,7 +95,7 @@ class PhysicalSums:
     def to_json(self) -> dict[str, Any]:
         return {"frames": self.frames, "motions": self.motions, "non_collision": self.non_collision,
                 "contact": self.contact, "contact_2cm": self.contact_2cm, "penetration_m": self.penetration_m,
-                "skate_mps": list(self.skate_mps)}
+                "outside_room": self.outside_room, "skate_mps": list(self.skate_mps)}
 
     @classmethod
     def total(cls, parts: Iterable[Mapping[str, Any]]) -> "PhysicalSums":
@@ -104,16 +108,19 @@ class PhysicalSums:
             out.contact += p["contact"]
             out.contact_2cm += p["contact_2cm"]
             out.penetration_m += p["penetration_m"]
+            out.outside_room += p.get("outside_room", 0.0)
             out.skate_mps += list(p["skate_mps"])
         return out
 
     def values(self) -> dict[str, float | None]:
         """Pooled rates (fractions, not %), mean penetration (m) and mean foot skate (m/s); None when empty."""
         if self.frames == 0:
-            return {k: None for k in ("non_collision", "contact", "contact_2cm", "penetration_m", "skate_mps")}
+            return {k: None for k in ("non_collision", "contact", "contact_2cm", "penetration_m", "outside_room",
+                                      "skate_mps")}
         n = self.frames
         return {"non_collision": self.non_collision / n, "contact": self.contact / n,
                 "contact_2cm": self.contact_2cm / n, "penetration_m": self.penetration_m / n,
+                "outside_room": self.outside_room / n,
                 "skate_mps": float(np.mean(self.skate_mps)) if self.skate_mps else None}
 
 

@@ -30,7 +30,7 @@ from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.geometry.sdf import GridSpec, SDFGrid
 from scenemotion.io.tensors import json_metadata, tensor_array, tensor_column, write_parquet
 
-FORMAT = "scenemotion.scene-cache/1"
+FORMAT = "scenemotion.scene-cache/2"  #: 2: the room region grid (free / solid / outside) beside the SDF
 MANIFEST = "manifest.json"
 _MAP_NAMES = ("ground_z", "surface_z", "clearance")
 
@@ -132,6 +132,8 @@ def _encode(pre: PreprocessedScene) -> dict[str, bytes]:
     grid_meta = _meta(origin=spec.origin.tolist(), voxel_m=spec.voxel_m, shape=list(spec.shape),
                       scene_digest=pre.scene_digest, config_digest=pre.config.digest(), format=FORMAT)
     sdf_columns = {"sdf": tensor_array(pre.sdf.values[None])}
+    if pre.sdf.region is not None:
+        sdf_columns["region"] = tensor_array(pre.sdf.region.astype(np.uint8)[None])
     if pre.labels is not None:
         sdf_columns["label"] = tensor_array(pre.labels.astype(np.int16)[None])
     sdf_table = pa.table(sdf_columns).replace_schema_metadata(
@@ -172,6 +174,7 @@ def _decode(scene_digest: str, config: PreprocessConfig, blobs: dict[str, bytes]
     if values.shape != spec.shape:
         raise CacheCorruptError(f"sdf grid shape {values.shape} differs from its metadata {spec.shape}")
     labels = tensor_column(sdf_table, "label")[0] if "label" in sdf_table.column_names else None
+    region = tensor_column(sdf_table, "region")[0] if "region" in sdf_table.column_names else None
     names = {int(k): v for k, v in meta.get("label_names", {}).items()}
 
     maps_table, mmeta = _read(blobs["maps.parquet"])
@@ -188,6 +191,7 @@ def _decode(scene_digest: str, config: PreprocessConfig, blobs: dict[str, bytes]
         centers=np.stack([bps_table.column(c).to_numpy() for c in "xyz"], axis=1),
         features=tensor_column(bps_table, "features").reshape(len(bps_table), len(basis)),
     )
-    return PreprocessedScene(scene_digest=scene_digest, config=config, sdf=SDFGrid(spec=spec, values=values),
+    return PreprocessedScene(scene_digest=scene_digest, config=config,
+                             sdf=SDFGrid(spec=spec, values=values, region=region),
                              floor=floor, bps=bps, labels=labels, label_names=names,
                              timings_s=dict(manifest.get("timings_s", {})), cache_hit=True, cache_uri=uri)

@@ -20,16 +20,17 @@ from scenemotion.config import DEFAULT_PREPROCESS, PreprocessConfig
 from scenemotion.errors import CacheCorruptError
 from scenemotion.geometry.bps import BPSFeatures, basis_points, bps_encode
 from scenemotion.geometry.cache import SceneCache
-from scenemotion.geometry.floor import FloorMaps, compute_floor_maps
+from scenemotion.geometry.floor import FloorMaps, floor_maps, floor_surfaces
 from scenemotion.geometry.preprocessed import PreprocessedScene
+from scenemotion.geometry.room import room_sdf, room_space
 from scenemotion.geometry.scene import Scene, load_scene, scene_digest
-from scenemotion.geometry.sdf import GridSpec, SDFGrid, inside_on_grid, unsigned_distance_and_face
+from scenemotion.geometry.sdf import GridSpec, SDFGrid, inside_on_grid, raycasting_scene, unsigned_distance_and_face
 
 log = logging.getLogger(__name__)
 StepCallback = Callable[[str], None]
 
 #: preprocessing steps in order, as named in timings and progress callbacks
-STEPS = ("load", "distance", "sign", "floor", "bps", "write")
+STEPS = ("load", "distance", "sign", "floor", "room", "bps", "write")
 
 
 @contextmanager
@@ -66,15 +67,32 @@ def preprocess_scene(scene: str | Path | Scene, config: PreprocessConfig = DEFAU
     spec = GridSpec.around(loaded.bounds, config.voxel_m, config.pad_m)
     points = spec.points()
     with _timed(timings, "distance", on_step):
-        dist, nearest_face = unsigned_distance_and_face(loaded.vertices, loaded.faces, points)
+        rays = raycasting_scene(loaded.vertices, loaded.faces)  # one BVH for distances, floor rays, visibility
+        dist, nearest_face = unsigned_distance_and_face(loaded.vertices, loaded.faces, points, rays)
     del points
     with _timed(timings, "sign", on_step):
         inside = inside_on_grid(loaded.vertices, loaded.faces, spec, dist)
-    sdf = SDFGrid(spec=spec, values=np.where(inside, -dist, dist).astype(np.float32).reshape(spec.shape),
-                  nearest_face=nearest_face.reshape(spec.shape))
-    del dist, inside
+    dist, inside, nearest_face = (a.reshape(spec.shape) for a in (dist, inside, nearest_face))
     with _timed(timings, "floor", on_step):
-        floor = compute_floor_maps(loaded.vertices, loaded.faces, sdf, config, loaded.path)
+        surfaces = floor_surfaces(loaded.vertices, loaded.faces, spec, config, rays, loaded.path)
+        winding = SDFGrid(spec=spec, values=np.where(inside, -dist, dist).astype(np.float32))
+        first = floor_maps(surfaces, winding, config)
+        if not first.walkable.any() and inside.any():
+            # faces turned away from the room make the winding number call the room itself solid: the
+            # room's free space alone then decides the sign
+            log.warning("%s: the winding number puts the whole floor inside a solid (faces turned outward?); "
+                        "ignoring it", loaded.path)
+            inside = np.zeros_like(inside)
+            winding = SDFGrid(spec=spec, values=dist.astype(np.float32))
+            first = floor_maps(surfaces, winding, config)
+    with _timed(timings, "room", on_step):
+        space = room_space(dist, inside, spec, surfaces.top_z, first.walkable, surfaces.floor_z, rays,
+                           config.seal_holes_m, config.step_m, config.body_height_m, config.floor_tolerance_m,
+                           str(loaded.path))
+        sdf = SDFGrid(spec=spec, values=room_sdf(dist, space.free, spec.voxel_m), nearest_face=nearest_face,
+                      region=space.region)
+        floor = floor_maps(surfaces, sdf, config)
+    del dist, inside, winding
     with _timed(timings, "bps", on_step):
         bps = scene_bps(sdf, floor, config)
     labels, names = None, {}

@@ -50,25 +50,41 @@ class GridSpec:
 
 @dataclass(frozen=True)
 class SDFGrid:
-    """SDF samples (nx, ny, nz) float32 on `spec`, with the nearest face's index per sample."""
+    """SDF samples (nx, ny, nz) float32 on `spec`, with the nearest face's index and the room region
+    (`geometry.room`: 0 free, 1 solid, 2 outside the room) per sample."""
 
     spec: GridSpec
-    values: np.ndarray  # (nx, ny, nz) float32, metres
+    values: np.ndarray  # (nx, ny, nz) float32, metres; negative outside the room's free space
     nearest_face: np.ndarray | None = None  # (nx, ny, nz) int32, for semantics
+    region: np.ndarray | None = None  # (nx, ny, nz) uint8
 
     def query(self, points: np.ndarray) -> np.ndarray:
-        """Trilinear SDF at points (..., 3) in metres; outside the grid, boundary value + distance."""
+        """Trilinear SDF at points (..., 3) in metres; outside the grid, the boundary value continued away
+        from the grid with its sign (outside the grid is outside the room: ever more negative)."""
         return trilinear(self.values, self.spec.origin, self.spec.voxel_m, points)[0]
+
+    def region_at(self, points: np.ndarray) -> np.ndarray:
+        """Region (...,) uint8 of the nearest sample to points (..., 3); outside the grid: outside (2)."""
+        pts = np.asarray(points, dtype=np.float64)
+        ijk = np.rint((pts.reshape(-1, 3) - self.spec.origin) / self.spec.voxel_m).astype(np.int64)
+        inside = ((ijk >= 0) & (ijk < np.array(self.spec.shape))).all(axis=1)
+        out = np.full(len(ijk), 2, dtype=np.uint8)
+        if self.region is None:
+            out[inside] = np.where(self.values[tuple(ijk[inside].T)] >= 0, 0, 1)
+        else:
+            out[inside] = self.region[tuple(ijk[inside].T)]
+        return out.reshape(pts.shape[:-1])
 
     def query_with_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """SDF (...,) and its spatial gradient (..., 3) at points (..., 3)."""
         return trilinear(self.values, self.spec.origin, self.spec.voxel_m, points, with_gradient=True)
 
 
-def unsigned_distance_and_face(vertices: np.ndarray, faces: np.ndarray,
-                               points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Exact distance (N,) from each point (N, 3) to the mesh, and the index (N,) of the nearest face."""
-    scene = raycasting_scene(vertices, faces)
+def unsigned_distance_and_face(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
+                               scene: o3d.t.geometry.RaycastingScene | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Exact distance (N,) from each point (N, 3) to the mesh, and the index (N,) of the nearest face
+    (`scene`: the mesh's raycasting scene, when the caller has built it already)."""
+    scene = scene if scene is not None else raycasting_scene(vertices, faces)
     dist = np.empty(len(points), dtype=np.float32)
     face = np.empty(len(points), dtype=np.int32)
     for start in range(0, len(points), _QUERY_CHUNK):
@@ -141,8 +157,9 @@ def trilinear(values: np.ndarray, origin: np.ndarray, voxel_m: float, points: np
               with_gradient: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
     """Trilinear interpolation of a (nx, ny, nz) grid at points (..., 3).
 
-    Points outside the grid are clamped to it and the distance to the grid box is added: a
-    conservative continuation for an SDF, whose far field is free space.
+    Points outside the grid are clamped to it and the distance to the grid box is added with the clamped
+    value's sign: the room's SDF is negative at the grid's border (outside the room) and keeps growing
+    in magnitude away from it; a positive border (a scene without walls) keeps growing positive.
     """
     pts = np.asarray(points, dtype=np.float64)
     flat = pts.reshape(-1, 3)
@@ -166,10 +183,11 @@ def trilinear(values: np.ndarray, origin: np.ndarray, voxel_m: float, points: np
                 others = np.prod(np.delete(wts, d, axis=1), axis=1)
                 grad[:, d] += v * sign[d] * others / voxel_m
     out_dist = np.linalg.norm(outside, axis=1)
-    out += out_dist
+    sign = np.where(out < 0, -1.0, 1.0)
+    out += sign * out_dist
     if grad is not None:
         grad *= outside == 0  # clamped axes do not move the interpolated value
         away = out_dist > 0
-        grad[away] += outside[away] / out_dist[away, None]
+        grad[away] += sign[away, None] * outside[away] / out_dist[away, None]
         grad = grad.reshape(pts.shape)
     return out.reshape(pts.shape[:-1]), grad

@@ -1,7 +1,8 @@
 """Differentiable SDF lookup in torch, for the stages that optimise bodies against the scene.
 
-Same interpolation as `sdf.trilinear` (trilinear inside the grid; clamped value plus distance to
-the grid box outside), written with torch ops so that autograd gives the gradient w.r.t. points.
+Same interpolation as `sdf.trilinear` (trilinear inside the grid; outside, the clamped value continued
+by the distance to the grid box, with the clamped value's sign), written with torch ops so that autograd
+gives the gradient w.r.t. points.
 Kept apart from `sdf.py` so that preprocessing never pays for importing torch.
 """
 
@@ -40,5 +41,6 @@ class TorchSDF:
             out = out + v * wts
         # sqrt has an infinite derivative at 0: add a tiny epsilon only where the point is outside
         out_sq = (outside ** 2).sum(dim=1)
-        out = out + torch.where(out_sq > 0, torch.sqrt(out_sq.clamp(min=1e-20)), torch.zeros_like(out_sq))
+        away = torch.where(out_sq > 0, torch.sqrt(out_sq.clamp(min=1e-20)), torch.zeros_like(out_sq))
+        out = out + torch.where(out.detach() < 0, -away, away)
         return out.reshape(points.shape[:-1])

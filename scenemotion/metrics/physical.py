@@ -15,6 +15,8 @@ import numpy as np
 from scenemotion.metrics.diversity import MetricInputError
 
 CONTACT_THRESHOLD_M = 0.02  #: the distance variant of the contact score: a vertex within 2 cm of a surface
+DEEP_PENETRATION_M = 0.05  #: a frame penetrates deeply when a vertex lies this far inside the scene
+OUTSIDE_REGION = 2  #: `geometry.room` region code of samples outside the room (behind walls, under the floor)
 
 
 def _sdf_values(sdf_values: Any) -> np.ndarray:
@@ -61,6 +63,25 @@ def contact(sdf_values: np.ndarray, threshold: float | None = None, count_inside
     either side), or with `count_inside=True` any vertex with SDF < t (deep penetration counts too).
     """
     return float(contact_per_frame(sdf_values, threshold, count_inside).mean())
+
+
+def outside_room_per_frame(regions: np.ndarray) -> np.ndarray:
+    """Per frame `(T,)` in {0, 1}: 1 when any vertex lies outside the room (region code 2 of
+    `geometry.room`: behind a wall, under the floor, beyond the scanned area). `regions (T, V)`."""
+    r = np.asarray(regions)
+    if r.ndim != 2 or r.size == 0:
+        raise MetricInputError(f"regions must be (T, V) (frames × body vertices), got shape {r.shape}")
+    return (r == OUTSIDE_REGION).any(axis=1).astype(np.float64)
+
+
+def outside_room(regions: np.ndarray) -> float:
+    """Share of frames with a body vertex outside the room's free space, beyond its walls or floor."""
+    return float(outside_room_per_frame(regions).mean())
+
+
+def deep_penetration(sdf_values: np.ndarray, depth_m: float = DEEP_PENETRATION_M) -> float:
+    """Share of frames with a vertex at least `depth_m` inside furniture, walls or the outside of the room."""
+    return float((_sdf_values(sdf_values) <= -depth_m).any(axis=1).mean())
 
 
 def body_sdf_values(body: Any, sdf: Any, pose: Any, global_orient: Any, transl: Any, batch: int = 256) -> np.ndarray:

@@ -69,8 +69,9 @@ def as_ground(ground: "GroundHeight | FloorMaps | float") -> GroundHeight:
 
 class GridSampleSDF:
     """A `TorchSDF`'s lookup through one `grid_sample` call: the same values and gradients (trilinear
-    inside the grid, clamped value plus distance to the grid box outside), several times faster forward
-    and backward on CPU than TorchSDF's eight gathers; call it on points `(..., 3)` for SDF values `(...)`."""
+    inside the grid; outside, the clamped value continued by the distance to the grid box with its sign),
+    several times faster forward and backward on CPU than TorchSDF's eight gathers; call it on points `(..., 3)`
+    for SDF values `(...)`."""
 
     def __init__(self, sdf: TorchSDF) -> None:
         # grid_sample indexes (x, y, z) = (W, H, D): store the volume as (1, 1, nz, ny, nx)
@@ -89,8 +90,8 @@ class GridSampleSDF:
         if bool((g_inside != g).any()):  # some point off the grid: add its distance to the grid box
             outside_sq = ((g - g_inside) * self.half_extent).square().sum(-1)
             # sqrt has an infinite derivative at 0: only where the point is outside
-            value = value + torch.where(outside_sq > 0, torch.sqrt(outside_sq.clamp(min=1e-20)),
-                                        torch.zeros_like(value))
+            away = torch.where(outside_sq > 0, torch.sqrt(outside_sq.clamp(min=1e-20)), torch.zeros_like(value))
+            value = value + torch.where(value.detach() < 0, -away, away)  # the border's sign continues
         return value.reshape(points.shape[:-1])
 
 

@@ -4,6 +4,7 @@
     rooms/                                 every mesh under the folder, recursively; layouts understood:
                                              PROX          <root>/scenes/<name>.ply
                                              Matterport    <root>/<house>/house_segmentations/<house>.ply
+                                                             (+ <house>.house: one scene per region)
                                                            <root>/<house>/region_segmentations/region<k>.ply
                                              ours          <root>/rooms/<name>.ply (a corpus), or flat
     "rooms/*.ply", "s3://b/rooms/*.ply"    a glob pattern (local or fsspec)
@@ -13,10 +14,16 @@
 Each scene gets a folder-safe id, unique in the collection: the file's stem where that is unique,
 else its path under the folder it was found in (`17DRP5sb8fy-region0`). Semantic sidecars
 (`.labels.json`) and files that are not meshes are skipped.
+
+A Matterport house mesh with its `.house` records beside it is one scene per region (`<house>-region<k>`,
+cropped from the house mesh when the room is populated), each with the region's label and the categories
+of its objects; a region whose own mesh is in `region_segmentations/` uses that mesh instead. A house
+file without regions leaves the house one scene.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
@@ -28,6 +35,7 @@ from fsspec.implementations.local import LocalFileSystem
 from scenemotion.errors import ConfigError
 from scenemotion.geometry.scene import SUPPORTED_SUFFIXES
 from scenemotion.ids import scene_id_of
+from scenemotion.io.matterport import House, read_house
 
 MANIFEST_SUFFIXES = (".txt", ".json")
 _GLOB_CHARS = set("*?[")
@@ -44,6 +52,21 @@ class SceneEntry:
     scene_id: str
     up: str = "z"
     fixed_id: bool = False  #: the id was given (manifest "id") and is kept as is
+    region: int | None = None  #: a region of a Matterport house mesh, cropped from `path` before use
+    house: str | None = None  #: the `.house` file of that region
+    label: str | None = None  #: the region's label ("bedroom", "living room", …) when annotated
+    categories: tuple[str, ...] = ()  #: object categories of the region, when annotated
+
+    @property
+    def key(self) -> tuple[str, int | None]:
+        return (self.path, self.region)
+
+    def annotations(self) -> dict[str, object] | None:
+        """What the house annotations say of this scene (for reports), None when nothing."""
+        if self.region is None and self.label is None:
+            return None
+        return {"region": self.region, "label": self.label, "categories": list(self.categories),
+                "house": self.house}
 
     def __post_init__(self) -> None:
         if self.up not in ("z", "y"):
@@ -60,6 +83,45 @@ def _under(root: str, path: str) -> str:
     parts = [p for p in rel.with_suffix("").parts if p not in ("scenes", "rooms", "house_segmentations",
                                                                   "region_segmentations")]
     return "-".join(parts) or rel.stem
+
+
+def house_file_of(mesh: str) -> Path | None:
+    """`<house>/house_segmentations/<house>.house` for a local house mesh or one of its region meshes."""
+    p = Path(mesh)
+    if p.parent.name == "house_segmentations":
+        candidate = p.with_suffix(".house")
+    elif p.parent.name == "region_segmentations":
+        candidate = p.parent.parent / "house_segmentations" / f"{p.parent.parent.name}.house"
+    else:
+        return None
+    return candidate if candidate.is_file() else None
+
+
+def _region_index(mesh: str) -> int | None:
+    stem = PurePosixPath(mesh).stem
+    return int(stem[len("region"):]) if stem.startswith("region") and stem[len("region"):].isdigit() else None
+
+
+def _with_house(entry: SceneEntry) -> list[SceneEntry]:
+    """A house mesh → one entry per annotated region; a region mesh → the entry with its annotations."""
+    house_path = house_file_of(entry.path) if entry.annotations() is None else None
+    if house_path is None:
+        return [entry]
+    house: House = read_house(house_path)
+    k = _region_index(entry.path)
+    if Path(entry.path).parent.name == "region_segmentations":
+        if k is None or k not in {r.index for r in house.regions}:
+            return [entry]
+        r = house.region(k)
+        return [dataclasses.replace(entry, house=str(house_path), label=r.label,
+                                    categories=tuple(house.categories.get(k, ())))]
+    if not house.regions:
+        return [entry]
+    own = Path(entry.path).parent.parent / "region_segmentations"
+    return [dataclasses.replace(entry, scene_id=f"{Path(entry.path).stem}-region{r.index}", region=r.index,
+                                house=str(house_path), label=r.label,
+                                categories=tuple(house.categories.get(r.index, ())))
+            for r in house.regions if not (own / f"region{r.index}.ply").is_file()]
 
 
 def _from_folder(fs: fsspec.AbstractFileSystem, root: str) -> list[tuple[str, str]]:
@@ -94,7 +156,7 @@ def _from_manifest(path: Path, up: str) -> list[SceneEntry]:
             p = str((path.parent / p).resolve())
         entries = discover_scenes([p], up=row.get("up", up), check_ids=False)
         if row.get("id") and len(entries) == 1:
-            entries = [SceneEntry(entries[0].path, scene_id_of(row["id"]), entries[0].up, fixed_id=True)]
+            entries = [dataclasses.replace(entries[0], scene_id=scene_id_of(row["id"]), fixed_id=True)]
         out.extend(entries)
     return out
 
@@ -125,7 +187,7 @@ def _entries(item: str, up: str) -> list[SceneEntry]:
 
 def _unique_ids(entries: Sequence[SceneEntry]) -> list[SceneEntry]:
     """Stems where they are unique, else the longer ids; a clash left over gets `-2`, `-3`, …"""
-    stems = [scene_id_of(PurePosixPath(e.path).stem) for e in entries]
+    stems = [scene_id_of(e.scene_id if e.region is not None else PurePosixPath(e.path).stem) for e in entries]
     count = {s: stems.count(s) for s in stems}
     taken: set[str] = set()
     out = []
@@ -135,19 +197,20 @@ def _unique_ids(entries: Sequence[SceneEntry]) -> list[SceneEntry]:
         while sid in taken:
             sid, k = f"{base}-{k}", k + 1
         taken.add(sid)
-        out.append(SceneEntry(e.path, sid, e.up, e.fixed_id))
+        out.append(dataclasses.replace(e, scene_id=sid))
     return out
 
 
 def discover_scenes(items: Iterable[str | Path], up: str = "z", check_ids: bool = True) -> list[SceneEntry]:
     """Every scene of `items` (files, folders, globs, manifests), each once, in the order given."""
     entries: list[SceneEntry] = []
-    seen: set[str] = set()
+    seen: set[tuple[str, int | None]] = set()
     for item in items:
-        for e in _entries(str(item), up):
-            if e.path not in seen:
-                seen.add(e.path)
-                entries.append(e)
+        for found in _entries(str(item), up):
+            for e in _with_house(found) if "://" not in found.path else [found]:
+                if e.key not in seen:
+                    seen.add(e.key)
+                    entries.append(e)
     if not entries:
         raise ConfigError("no scenes given; pass mesh files, folders, glob patterns or a manifest")
     return _unique_ids(entries) if check_ids else entries

@@ -12,15 +12,18 @@ from __future__ import annotations
 import functools
 import threading
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable
 
 from scenemotion.completion.context import SceneSurface
 from scenemotion.errors import CacheCorruptError
 from scenemotion.geometry.cache import SceneCache
 from scenemotion.geometry.preprocessed import PreprocessedScene
+from scenemotion.geometry.regions import region_scene
 from scenemotion.geometry.sdf_torch import TorchSDF
+from scenemotion.io.fetch import local_copy
 from scenemotion.pipeline.models import PipelineModels, cached_pipeline_models
-from scenemotion.pipeline.request import SequenceJob
+from scenemotion.pipeline.request import RoomJob, SequenceJob
 from scenemotion.pipeline.results import SampleResult
 from scenemotion.pipeline.store import MemoryStore, StageStore, Store
 from scenemotion.planning.plan import Planner
@@ -48,6 +51,14 @@ def cached_scene(cache: str, scene_sha256: str, job: SequenceJob) -> Preprocesse
             _SCENES.pop(next(iter(_SCENES)))
         _SCENES[key] = pre
     return pre
+
+
+def scene_file(room: RoomJob) -> Path:
+    """A local mesh file of the room: the scene itself, a download of it, or its region cut from a house."""
+    local = local_copy(room.scene, room.scratch)
+    if room.region is None or room.region.index is None or room.region.house is None:
+        return local
+    return region_scene(local, room.region.house, room.region.index, room.scratch)
 
 
 def store_for(job: SequenceJob) -> Store:

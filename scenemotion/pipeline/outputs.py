@@ -36,6 +36,8 @@ from scenemotion.io.tensors import json_metadata, tensor_array, write_parquet
 if TYPE_CHECKING:  # annotations only
     from scenemotion.pipeline.results import SampleResult
 
+#: per-frame quality columns of the frame table (`pipeline.quality.frame_measures`)
+QUALITY_COLUMNS = ("non_collision", "penetration_m", "outside_room")
 MOTION_KEYS = ("fps", "transl", "global_orient", "pose", "joints", "joint_names", "actions", "anchor_frames", "path",
                "body_model")
 
@@ -72,22 +74,28 @@ def frames_file(out: Path, scene_id: str, sequence_id: str) -> Path:
 
 def write_frames(out: Path, scene_id: str, sequence_id: str, samples: Sequence[dict[str, np.ndarray]],
                  meta: dict[str, Any]) -> Path:
-    """One parquet row per frame of every sample: sample, frame, action, transl, global_orient, pose, joints."""
-    cols: dict[str, list] = {k: [] for k in ("sample", "frame", "action", "transl", "global_orient", "pose", "joints")}
+    """One parquet row per frame of every sample: sample, frame, action, transl, global_orient, pose, joints,
+    and each frame's quality (`non_collision`, `penetration_m`, `outside_room`) when the samples have it."""
+    tensors = ("transl", "global_orient", "pose", "joints")
+    quality = [q for q in QUALITY_COLUMNS if all(q in s for s in samples)]
+    cols: dict[str, list] = {k: [] for k in ("sample", "frame", "action", *tensors, *quality)}
     for s in samples:
         t = len(s["transl"])
         cols["sample"].append(np.full(t, int(s["sample"]), np.int32))
         cols["frame"].append(np.arange(t, dtype=np.int32))
         cols["action"].append(np.asarray(s["frame_actions"]).astype(str))
-        for k in ("transl", "global_orient", "pose", "joints"):
+        for k in tensors:
             cols[k].append(np.asarray(s[k], np.float32))
+        for k in quality:
+            cols[k].append(np.asarray(s[k]))
     n = int(sum(len(a) for a in cols["frame"]))
     table = pa.table({
         "sequence_id": pa.array([sequence_id] * n, pa.string()),
         "sample": pa.array(np.concatenate(cols["sample"])),
         "frame": pa.array(np.concatenate(cols["frame"])),
         "action": pa.array(np.concatenate(cols["action"]), pa.string()),
-        **{k: tensor_array(np.concatenate(cols[k])) for k in ("transl", "global_orient", "pose", "joints")},
+        **{k: tensor_array(np.concatenate(cols[k])) for k in tensors},
+        **{k: pa.array(np.concatenate(cols[k])) for k in quality},
     }).replace_schema_metadata(json_metadata(meta))
     path = frames_file(out, scene_id, sequence_id)
     with atomic_path(path) as tmp:
@@ -150,7 +158,8 @@ def write_outputs(out: Path, scene_file: Path, scene_id: str, sequence_id: str, 
         written.append(dataclasses.replace(r, folder=f))
     write_frames(out, scene_id, sequence_id, [{"sample": r.index, "transl": r.final.transl,
                                                "global_orient": r.final.global_orient, "pose": r.final.pose,
-                                               "joints": r.joints, "frame_actions": r.completed.frame_actions}
+                                               "joints": r.joints, "frame_actions": r.completed.frame_actions,
+                                               **r.frames}
                                               for r in written],
                  {"fps": config.completion.fps, "body_model": f"{body.name}/{body.topology}",
                   "joint_names": list(body.joint_names), "scene_id": scene_id, "actions": list(actions)})

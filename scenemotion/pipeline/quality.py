@@ -14,7 +14,14 @@ from scenemotion.completion.inference import CompletedMotion
 from scenemotion.config import PopulateConfig
 from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.metrics.motion import feet_from_vertices, foot_skating, max_frame_jump_m
-from scenemotion.metrics.physical import contact, non_collision
+from scenemotion.metrics.physical import (
+    contact,
+    deep_penetration,
+    non_collision,
+    non_collision_per_frame,
+    outside_room,
+    outside_room_per_frame,
+)
 from scenemotion.optimize.motion import FinalMotion, detect_stance, foot_skate_m
 from scenemotion.pipeline.models import PipelineModels
 from scenemotion.pipeline.results import SampleResult
@@ -27,11 +34,24 @@ def sdf_of_vertices(scene: PreprocessedScene, vertices: np.ndarray, stride: int 
     return scene.sdf.query(v.reshape(-1, 3)).reshape(v.shape[:2])
 
 
+def frame_measures(scene: PreprocessedScene, vertices: np.ndarray) -> dict[str, np.ndarray]:
+    """Per frame of a motion (vertices (T, V, 3)): `non_collision` (share of vertices in the room's free
+    space), `penetration_m` (deepest vertex inside furniture, walls or the outside), `outside_room` (a vertex
+    behind a wall, under the floor or beyond the scanned area) — the frame table's quality columns."""
+    sdf = sdf_of_vertices(scene, vertices)
+    regions = scene.sdf.region_at(vertices)
+    return {"non_collision": non_collision_per_frame(sdf).astype(np.float32),
+            "penetration_m": np.clip(-sdf, 0, None).max(axis=1).astype(np.float32),
+            "outside_room": outside_room_per_frame(regions).astype(bool)}
+
+
 def motion_quality(scene: PreprocessedScene, body: BodyModel, transl: np.ndarray, global_orient: np.ndarray,
                    pose: np.ndarray, vertices: np.ndarray, anchor_frames: np.ndarray, anchor_transl: np.ndarray,
                    fps: float, stance: np.ndarray | None = None) -> dict[str, Any]:
-    """Non-collision and contact (docs/design.md, "Metrics"), penetration depth, foot skating, the largest pelvis
-    jump between frames, and how far the pelvis is from each anchor at its frame.
+    """Non-collision and contact (docs/design.md, "Metrics") against the room's free space, penetration depth,
+    the share of frames reaching outside the room (`outside_room`) or 5 cm deep into the scene
+    (`deep_penetration`), foot skating, the largest pelvis jump between frames, and how far the pelvis is
+    from each anchor at its frame.
 
     `foot_skate_mps`: mean sliding speed of the stance feet (`stance (T, 2)`, by default detected on this
     motion; pass the stance of the motion before optimisation to compare the same feet before and after);
@@ -47,6 +67,8 @@ def motion_quality(scene: PreprocessedScene, body: BodyModel, transl: np.ndarray
         "contact_2cm": round(float(contact(sdf, threshold=0.02)), 5),
         "penetration_mean_m": round(float(np.clip(-sdf, 0, None).mean()), 6),
         "penetration_max_m": round(float(np.clip(-sdf, 0, None).max()), 5),
+        "deep_penetration": round(deep_penetration(sdf), 5),
+        "outside_room": round(outside_room(scene.sdf.region_at(vertices)), 5),
         "foot_skate_mps": round(float(skate), 5),
         "foot_slide_low_mps": round(float(slide), 5),
         "max_frame_jump_m": round(float(max_frame_jump_m(transl)), 5),
@@ -75,6 +97,7 @@ def finish_sample(pre: PreprocessedScene, k: int, seed: int, anchors: Anchors, p
             completed.anchor_frames, anchors.transl[0], completed.fps, stance)
     metrics.update(frames=completed.n_frames, duration_s=round(completed.n_frames / completed.fps, 3),
                    pieces=completed.pieces, path_length_m=round(float(sum(p.length_m for p in paths)), 4))
+    per_frame = frame_measures(pre, vertices)
     timings = {**stage_s, "body": round(t1 - t0, 4), "metrics": round(time.perf_counter() - t1, 4)}
     return SampleResult(index=k, seed=seed, anchors=anchors, paths=paths, completed=completed, final=final,
-                        joints=joints, vertices=vertices, metrics=metrics, timings_s=timings)
+                        joints=joints, vertices=vertices, metrics=metrics, timings_s=timings, frames=per_frame)

@@ -28,8 +28,11 @@ def report_path(job: SequenceJob) -> Path:
 
 def sequence_base(job: SequenceJob) -> dict[str, Any]:
     """The fields every report entry of a sequence starts with."""
-    return {"scene": job.scene, "actions": list(job.actions), "seed": int(job.seed),
+    base = {"scene": job.scene, "actions": list(job.actions), "seed": int(job.seed),
             "samples_requested": int(job.samples), "config_digest": job.config.digest()}
+    if job.room.region is not None:
+        base["region"] = job.room.region.to_json()
+    return base
 
 
 def ok_entry(job: SequenceJob, digests: dict[str, Any], timings: dict[str, float], cache_hit: bool,
@@ -100,6 +103,8 @@ def merge_reports(out: Path) -> dict[str, Any]:
         sc = scenes.setdefault(rep["scene_id"], {"status": "ok", "error": None, "sequences": {}, "samples": []})
         sc["sequences"][rep["sequence_id"]] = {k: rep.get(k) for k in ("status", "error", "actions", "seed", "scene",
                                                                          "digests", "timings_s")}
+        if rep.get("region") is not None:
+            sc["region"] = rep["region"]
         sc["samples"].extend({"sequence_id": rep["sequence_id"], **s} for s in rep.get("samples", []))
         if rep.get("status") != "ok":
             sc["status"] = "failed"

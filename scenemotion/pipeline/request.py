@@ -21,6 +21,19 @@ from scenemotion.pipeline.models import STAGE_CHECKPOINTS
 
 
 @dataclass(frozen=True)
+class RegionRef:
+    """A room that is one region of a house mesh: which region, the `.house` file, what it says of it."""
+
+    index: int | None  #: None: a region mesh of its own (only the annotations come from the house file)
+    house: str | None
+    label: str | None = None
+    categories: tuple[str, ...] = ()
+
+    def to_json(self) -> dict[str, object]:
+        return {"region": self.index, "label": self.label, "categories": list(self.categories), "house": self.house}
+
+
+@dataclass(frozen=True)
 class RoomJob:
     """Populate `sequences` in `scene` with `samples` people each (seed `seed`)."""
 
@@ -36,6 +49,7 @@ class RoomJob:
     cache: str | None = None  #: scene-cache root (folder or fsspec URI); None: preprocess without a cache
     store: str | None = None  #: stage-result root shared by every worker; None: results stay in memory
     scratch: str = ".scenemotion/scratch"  #: local folder of this machine for downloaded inputs
+    region: RegionRef | None = None  #: the room is (annotated as) a region of a house
 
     @classmethod
     def build(cls, scene: str | Path, scene_id: str, sequences: Sequence[Sequence[str]], samples: int, seed: int,
@@ -107,9 +121,12 @@ class CollectionRequest:
     scratch: str  #: local folder for downloaded inputs
 
     def room(self, scene: SceneEntry, scene_sha256: str = "") -> RoomJob:
-        return RoomJob.build(scene.path, scene.scene_id, self.sequences, self.samples, self.seed, self.config,
+        room = RoomJob.build(scene.path, scene.scene_id, self.sequences, self.samples, self.seed, self.config,
                              self.checkpoints, up=scene.up, out=self.out, cache=self.cache, store=self.cache,  # type: ignore[arg-type]
                              scratch=self.scratch, scene_sha256=scene_sha256)
+        if scene.annotations() is None:
+            return room
+        return replace(room, region=RegionRef(scene.region, scene.house, scene.label, tuple(scene.categories)))
 
     def rooms(self) -> list[RoomJob]:
         return [self.room(s) for s in self.scenes]

@@ -30,6 +30,7 @@ class SampleResult:
     vertices: np.ndarray  #: (T, V, 3), low-res body
     metrics: dict[str, Any]
     timings_s: dict[str, float]
+    frames: dict[str, np.ndarray] = field(default_factory=dict)  #: per-frame quality (`quality.frame_measures`)
     folder: Path | None = None
 
 

@@ -16,8 +16,7 @@ from typing import Any, Callable
 
 from scenemotion.geometry.scene import scene_digest
 from scenemotion.ids import STAGES
-from scenemotion.io.fetch import local_copy
-from scenemotion.pipeline.context import SampleCallback, StageContext
+from scenemotion.pipeline.context import SampleCallback, StageContext, scene_file
 from scenemotion.pipeline.models import PipelineModels
 from scenemotion.pipeline.report import record_failure
 from scenemotion.pipeline.request import RoomJob, SequenceJob
@@ -64,7 +63,7 @@ def _error(exc: BaseException | str) -> str:
 
 def with_scene_digest(room: RoomJob) -> RoomJob:
     """The room with its scene's sha256 (computed on a local copy, once) unless it has one."""
-    return room if room.scene_sha256 else room.with_digest(scene_digest(local_copy(room.scene, room.scratch)))
+    return room if room.scene_sha256 else room.with_digest(scene_digest(scene_file(room)))
 
 
 def run_room(room: RoomJob, call: StageCall, merge_report: bool = False) -> RoomOutcome:

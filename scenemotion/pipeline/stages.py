@@ -19,9 +19,8 @@ from scenemotion.completion.inference import anchor_states, complete_sequence
 from scenemotion.geometry.cache import MANIFEST, SceneCache
 from scenemotion.geometry.preprocess import preprocess_scene
 from scenemotion.ids import STAGES, sample_seed, stage_seed
-from scenemotion.io.fetch import local_copy
 from scenemotion.optimize.motion import optimize_sequence
-from scenemotion.pipeline.context import StageContext
+from scenemotion.pipeline.context import StageContext, scene_file
 from scenemotion.pipeline.outputs import write_outputs
 from scenemotion.pipeline.quality import finish_sample
 from scenemotion.pipeline.report import ok_entry, read_sequence_report, report_path, write_sequence_report
@@ -56,7 +55,7 @@ def _save(ctx: StageContext, stage: str, result: Any, seconds: list[float]) -> S
 def preprocess(ctx: StageContext) -> StageRef:
     """Stage 0: the scene's SDF, maps and BPS (into the scene cache when the job has one)."""
     job, t = ctx.job, time.perf_counter()
-    pre = preprocess_scene(local_copy(job.scene, job.room.scratch), job.config.preprocess, cache_root=job.room.cache,
+    pre = preprocess_scene(scene_file(job.room), job.config.preprocess, cache_root=job.room.cache,
                            digest=job.scene_sha256 or None)
     ctx.scene_ = pre
     seconds = round(time.perf_counter() - t, 4)
@@ -124,7 +123,7 @@ def export(ctx: StageContext) -> StageRef:
                                          {s: results[s][1]["seconds"][k] for s in results}))
     t_write = time.perf_counter()
     if job.out is not None:
-        samples = write_outputs(job.out, local_copy(job.scene, job.room.scratch), job.scene_id,  # type: ignore[arg-type]
+        samples = write_outputs(job.out, scene_file(job.room), job.scene_id,  # type: ignore[arg-type]
                                 job.sequence_id, job.actions, job.seed, samples, pre, job.config, models.body)
     ctx.timings["export"] = time.perf_counter() - t_write  # writing the files (body and metrics: per sample)
     if ctx.started_at is not None:

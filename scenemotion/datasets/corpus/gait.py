@@ -4,7 +4,8 @@ The pelvis follows the path at a speed that eases in and out; footsteps alternat
 every `step_m`, offset to either side; a foot is planted (its ankle fixed in the world) from the
 moment the pelvis is half a step before its footstep until half a step after, and swings to its
 next footstep on a low arc in between. Two-bone IK then gives hip and knee rotations, and the foot
-is kept parallel to the floor, so stance feet do not slide.
+is kept parallel to the floor, so stance feet do not slide. Where a straight leg would not reach its
+foot (the back foot late in a stance, the outer foot at a turn) the pelvis lowers, smoothly, instead.
 """
 
 from __future__ import annotations
@@ -80,6 +81,35 @@ def rate_limited(yaw: np.ndarray, arc: np.ndarray, max_rad_per_m: float) -> np.n
         lim = max_rad_per_m * ds[k - 1]
         out[k] = out[k - 1] + np.clip(yaw[k] - out[k - 1], -lim, lim)
     return out
+
+
+#: a leg reaches at most this share of its length (the pelvis lowers where it would reach farther)
+REACH = 0.97
+
+
+def leg_length(rig: RigGeometry, side: str) -> float:
+    """Hip to knee plus knee to ankle of the rest skeleton (m)."""
+    return float(np.linalg.norm(rig.knee[side] - rig.hip[side]) + np.linalg.norm(rig.ankle[side] - rig.knee[side]))
+
+
+def reach_drop(hip: np.ndarray, ankle: np.ndarray, reach_m: float) -> np.ndarray:
+    """How far (T,) the hips (T, 3) must come down for the ankles (T, 3) to lie within `reach_m` of them."""
+    delta = hip - ankle
+    horizontal = np.linalg.norm(delta[:, :2], axis=1)
+    height = np.sqrt(np.clip(reach_m ** 2 - horizontal ** 2, 0.0, None))
+    return np.clip(delta[:, 2] - height, 0.0, None)
+
+
+def smooth_drop(drop: np.ndarray, frames: int = 6) -> np.ndarray:
+    """A smooth pelvis drop (T,) at least `drop` (T,) everywhere: a running maximum over ± `frames`, then a
+    moving average of the same width (which stays above the original: every average window lies inside
+    the maximum's)."""
+    from scipy.ndimage import maximum_filter1d, uniform_filter1d
+
+    if not drop.any():
+        return drop
+    wide = maximum_filter1d(drop, size=2 * frames + 1, mode="nearest")
+    return np.maximum(uniform_filter1d(wide, size=frames + 1, mode="nearest"), drop)
 
 
 def _speed_profile(length_m: float, speed: float, fps: float, ease_s: float = 0.6) -> np.ndarray:
@@ -163,8 +193,16 @@ def walk(path_xy: np.ndarray, floor_z: float, start_yaw: float, bone_names: tupl
     moving = np.clip(speed / max(style.speed_mps, 1e-6), 0, 1)
     bob = style.bob_m * np.cos(2 * np.pi * sigma / step)
     pelvis_z = floor_z + rig.root[2] - moving * (style.pelvis_drop_m + bob)
-    transl = np.column_stack([pelvis_xy, pelvis_z])
     root = yaw_matrix(yaw)
+    # lower the pelvis where a straight leg would not reach its foot (the back foot late in a stance, at
+    # turns): a leg held straight drags its foot and snaps the knee when the target comes back in reach
+    targets = {side: ankles[side] + np.column_stack([np.zeros((T, 2)), lift[side]]) for side in "LR"}
+    drop = np.zeros(T)
+    for side in "LR":
+        hip0 = np.column_stack([pelvis_xy, pelvis_z]) + np.einsum("tij,j->ti", root, rig.hip[side] - rig.root)
+        drop = np.maximum(drop, reach_drop(hip0, targets[side], REACH * leg_length(rig, side)))
+    pelvis_z = pelvis_z - smooth_drop(drop)
+    transl = np.column_stack([pelvis_xy, pelvis_z])
 
     local = np.tile(stand_pose(bone_names, rng).rotations, (T, 1, 1, 1))
     index = {n: i for i, n in enumerate(bone_names)}
@@ -175,7 +213,7 @@ def walk(path_xy: np.ndarray, floor_z: float, start_yaw: float, bone_names: tupl
     phase = np.pi * sigma / step
     for side, sign in (("L", 1.0), ("R", -1.0)):
         hip_world = transl + np.einsum("tij,j->ti", root, rig.hip[side] - rig.root)
-        target_world = ankles[side] + np.column_stack([np.zeros((T, 2)), lift[side]])
+        target_world = targets[side]
         target_local = np.einsum("tji,tj->ti", root, target_world - hip_world)  # into the pelvis frame
         hip, knee, _ = two_bone_ik(rig.knee[side] - rig.hip[side], rig.ankle[side] - rig.knee[side], target_local)
         local[:, index[f"upperleg01.{side}"]] = hip
