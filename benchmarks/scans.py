@@ -25,11 +25,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from scenemotion.config import DEFAULT_POPULATE, DEFAULT_SCAN  # noqa: E402
-from scenemotion.datasets.layout import load_furniture  # noqa: E402
 from scenemotion.datasets.scan import make_scan_room  # noqa: E402
 from scenemotion.errors import ScenemotionError  # noqa: E402
 from scenemotion.geometry.preprocess import preprocess_scene  # noqa: E402
 from scenemotion.geometry.preprocessed import PreprocessedScene  # noqa: E402
+from scenemotion.io.layout import load_furniture  # noqa: E402
 from scenemotion.pipeline import load_pipeline_models, populate  # noqa: E402
 from scenemotion.pipeline.quality import frame_measures  # noqa: E402
 

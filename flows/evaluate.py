@@ -18,17 +18,20 @@ from flows.common import start_workers
 from flows.runtime import ApiServer, dask_runner, run_on_dask
 from scenemotion.digest import sha256_file
 from scenemotion.evaluation import EvalSettings, aggregate, resolve_rooms, write_results
+from scenemotion.evaluation.room_eval import evaluate_gait_reference
 from scenemotion.geometry.cache import default_cache_root
 from tasks.common import fresh
 from tasks.evaluate import models_used, part_files, reference_part, room_part
 
 
 def eval_settings(quick: bool = False, samples: int | None = None, checkpoints: str | None = None,
-                  seed: int = 0) -> EvalSettings:
+                  seed: int = 0, tables: str | None = None) -> EvalSettings:
     """The settings `scenemotion evaluate` builds from its flags."""
     settings = (EvalSettings.quick() if quick else EvalSettings()).replace(seed=seed)
     if samples is not None:
         settings = settings.with_samples(samples)
+    if tables:
+        settings = settings.replace(tables=tuple(t.strip() for t in tables.split(",") if t.strip()))
     return settings.with_checkpoints(checkpoints) if checkpoints else settings
 
 
@@ -41,11 +44,13 @@ def _safe(fn: Callable[[], dict[str, Any]]) -> tuple[dict[str, Any] | None, str 
 
 @flow(name="evaluate", task_runner=dask_runner(), log_prints=True)
 def evaluate(rooms: str = "test", corpus: str = "corpus", out: str = "eval", samples: int | None = None,
-             quick: bool = False, cache: str | None = None, checkpoints: str | None = None, seed: int = 0) -> State:
-    """results.json, RESULTS.md and plots/ in `out` for `rooms` ("test": the corpus' test split, or a folder)."""
-    settings = eval_settings(quick, samples, checkpoints, seed)
-    specs = resolve_rooms(rooms, corpus)
+             quick: bool = False, cache: str | None = None, checkpoints: str | None = None, seed: int = 0,
+             tables: str | None = None) -> State:
+    """results.json, RESULTS.md and plots/ in `out` for `rooms` ("test": the corpus' test split, "unseen[:N]",
+    or a folder)."""
+    settings = eval_settings(quick, samples, checkpoints, seed, tables)
     out_dir = Path(out).resolve()
+    specs = resolve_rooms(rooms, corpus, build_dir=out_dir / "unseen_rooms")
     stats_dir = str(out_dir / "rooms")
     cache = cache or default_cache_root()
     startup = start_workers()
@@ -74,9 +79,12 @@ def evaluate(rooms: str = "test", corpus: str = "corpus", out: str = "eval", sam
             failed["reference"] = error
     if not parts or all(p.get("kind") == "reference" for p in parts):
         return Failed(message=f"every room failed: {', '.join(failed)}")
+    if "plausibility" in settings.tables:  # a few seconds: the CMU clips and the corpus walks, in the flow
+        parts.append(evaluate_gait_reference(corpora[0] if corpora else corpus, settings))
     results = aggregate(parts)
     results.update(failed_rooms=failed, total_wall_s=time.perf_counter() - t0, startup_s=startup,
-                   command=f"flows.evaluate.evaluate(rooms={rooms!r}, samples={samples}, quick={quick}, seed={seed})")
+                   command=f"flows.evaluate.evaluate(rooms={rooms!r}, samples={samples}, quick={quick}, seed={seed}, "
+                           f"tables={tables!r})")
     write_results(results, out_dir)
     if failed:
         return Failed(message=f"{len(failed)} of {len(specs)} rooms failed ({', '.join(failed)}); see results.json")

@@ -197,6 +197,7 @@ def anchors_command(
     import numpy as np
 
     from scenemotion.anchors import check_actions, load_models, sample_anchors
+    from scenemotion.anchors.targets import resolve_targets
     from scenemotion.config import DEFAULT_ANCHORS
     from scenemotion.geometry.preprocess import preprocess_scene
     from scenemotion.render.anchors import plot_anchors
@@ -204,12 +205,13 @@ def anchors_command(
     config = DEFAULT_ANCHORS.replace(refiner=not no_refiner, optimize=not no_optimize,
                                      **({"checkpoint_dir": str(checkpoints)} if checkpoints else {}))
     models = load_models(config.checkpoint_dir, refiner=config.refiner)
-    wanted = check_actions([a for a in actions.split(",") if a.strip()], models.pose.actions)
+    tokens = check_actions([a for a in actions.split(",") if a.strip()], models.pose.actions)
     pre = preprocess_scene(scene, DEFAULT_PREPROCESS.replace(up=_up_axis(up)), cache_root=cache)
-    result = sample_anchors(pre, wanted, samples, seed, config,
-                            models=models, scene_name=str(scene))
+    wanted, targets = resolve_targets(pre, tokens, scene)
+    result = sample_anchors(pre, wanted, samples, seed, config, models=models, scene_name=str(scene), targets=targets)
     npz, js = result.save(out)
-    png = plot_anchors(pre, result.actions, result.joints, result.transl, result.yaw, out / "anchors.png", title=f"{scene.name}: {actions} (seed {seed})")
+    png = plot_anchors(pre, result.actions, result.joints, result.transl, result.yaw, out / "anchors.png",
+                       title=f"{scene.name}: {actions} (seed {seed})")
     for k in range(result.n_samples):
         for i, a in enumerate(result.actions):
             t = result.transl[k, i]
@@ -250,7 +252,8 @@ def plan_command(
     npz, js = save_paths(result, out, {"scene": str(scene), "from": s, "to": g, "method": method, "seed": seed,
                                        "avoid": regions, "config_digest": config.digest(),
                                        "mapper_sha256": planner.mapper_sha256})
-    png = plot_paths(pre, [p.xy for p in result], out / "paths.png", title=f"{scene.name}: {method}, {paths} paths (seed {seed})",
+    png = plot_paths(pre, [p.xy for p in result], out / "paths.png",
+                     title=f"{scene.name}: {method}, {paths} paths (seed {seed})",
                      avoid_mask=planner.avoid_mask)
     for k, p in enumerate(result):
         console.print(f"path {k}  {p.length_m:5.2f} m  {len(p.xy)} samples")
@@ -261,7 +264,8 @@ def plan_command(
 @_user_errors
 def populate_command(
     scene: Path = typer.Argument(..., help="Scene mesh (PLY/OBJ/GLB/OFF), optionally with its .labels.json."),
-    actions: str = typer.Option("sit,lie,stand", "--actions", help="Comma-separated action sequence, in order."),
+    actions: str = typer.Option("sit,lie,stand", "--actions", help="Comma-separated action sequence, in order; "
+                                "an action may name its furniture: sit@armchair, lie@bed, sit@chair_2."),
     samples: int = typer.Option(1, "--samples", help="Independent samples K (people) of the sequence."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
     out: Path = typer.Option(Path("out"), "--out", help="Output folder (see README: Outputs of populate)."),
@@ -300,6 +304,8 @@ def populate_command(
         m = r.metrics
         console.print(f"sample {r.index}  {m['frames']} frames ({m['duration_s']:.1f} s), path {m['path_length_m']:.2f} m, "
                       f"non-collision {m['non_collision']:.4f}, foot skate {m['foot_skate_mps']:.3f} m/s  → {r.folder}")
+    for k, f in sorted(result.failures.items()):
+        err_console.print(f"[bold red]sample {k} failed[/] in {f.stage}: {f.error}")
     console.print(f"report     {out / 'report.json'}\nframes     {out / 'frames'}")
     console.print(f"time       {result.report['timings_s']['total']:.1f} s")
 
@@ -307,8 +313,12 @@ def populate_command(
 @app.command("evaluate")
 @_user_errors
 def evaluate_command(
-    rooms: str = typer.Option("test", "--rooms", help="test (the corpus' test split, rooms unseen in training) "
-                              "or a folder of scene meshes (no human reference: FD and reference rows skipped)."),
+    rooms: str = typer.Option("test", "--rooms", help="test (the corpus' test split, rooms unseen in training), "
+                              "unseen[:N] (N make-room rooms no training corpus used, default 10, and their scans, "
+                              "built into OUT/unseen_rooms) or a folder of scene meshes (no human reference: FD and "
+                              "reference rows skipped)."),
+    tables: str = typer.Option(None, "--tables", help="Comma-separated tables to measure: anchors, paths, motion, "
+                               "plausibility (default all)."),
     corpus: Path = typer.Option(Path("corpus"), "--corpus", help="Corpus folder (see `make corpus`)."),
     samples: int = typer.Option(None, "--samples", help="Samples per condition in every table: anchors per action, "
                                 "paths per start/goal pair, motions per anchor pair (default 100 / 50 / 10)."),
@@ -329,7 +339,7 @@ def evaluate_command(
         with _orchestration():
             from flows.evaluate import run_evaluate
         state = run_evaluate(workers or None, dask_address, rooms=rooms, corpus=str(corpus), out=str(out),
-                             samples=samples, quick=quick, cache=cache,
+                             samples=samples, quick=quick, cache=cache, tables=tables,
                              checkpoints=str(checkpoints) if checkpoints else None, seed=seed,
                              on_server=lambda s: console.print(f"Prefect UI {s.ui}"))
         console.print(f"results    {out / 'results.json'}\n           {out / 'RESULTS.md'}\n{state.message}")
@@ -344,7 +354,9 @@ def evaluate_command(
         settings = settings.with_samples(samples)
     if checkpoints:
         settings = settings.with_checkpoints(str(checkpoints))
-    specs = resolve_rooms(rooms, corpus)
+    if tables:
+        settings = settings.replace(tables=tuple(t.strip() for t in tables.split(",") if t.strip()))
+    specs = resolve_rooms(rooms, corpus, build_dir=out / "unseen_rooms")
     t0 = time.perf_counter()
 
     def say(msg: str) -> None:
@@ -352,10 +364,10 @@ def evaluate_command(
 
     flags = ["--rooms", rooms, "--corpus", str(corpus), "--out", str(out), "--seed", str(seed)] + \
         (["--samples", str(samples)] if samples is not None else []) + (["--quick"] if quick else []) + \
-        (["--checkpoints", str(checkpoints)] if checkpoints else [])
+        (["--checkpoints", str(checkpoints)] if checkpoints else []) + (["--tables", tables] if tables else [])
     command = "scenemotion evaluate " + " ".join(shlex.quote(a) for a in flags)
     results = run_evaluation(specs, settings, out, cache_root=cache, command=command,
-                             on_progress=say)
+                             on_progress=say, gait_corpus=corpus)
     console.print(f"results    {out / 'results.json'}\n           {out / 'RESULTS.md'}\nplots      {out / 'plots'}")
     console.print(f"time       {results['total_wall_s']:.1f} s")
 

@@ -194,12 +194,18 @@ class AnchorConfig(_Config):
     lie_band_m: tuple[float, float] = (0.25, 0.7)  #: "lie": surface heights that are beds / sofa seats
     seat_min_area_m2: float = 0.08  #: a seat is a connected patch of the seat band at least this large
     lie_min_area_m2: float = 0.6  #: a bed / sofa is a connected patch of the lie band at least this large
+    lie_min_length_m: float = 1.5  #: ... that is about a body long (its principal extent; a coffee table is not)
+    lie_min_width_m: float = 0.45  #: ... and wide enough for a torso
+    lie_min_on_support: float = 0.8  #: a lie anchor puts at least this share of its vertices over its bed / sofa
+    lie_float_m: float = 0.1  #: "lie": vertices farther than this from every surface float (a raised leg) ...
+    w_floating: float = 10.0  #: ... and cost this much per metre of mean excess over the body
     contact_gap_m: float = 0.005  #: the contact part's lowest vertex is put this far above the surface
     w_contact: float = 1.0  #: weight of the mean |SDF| of the contact vertices (metres)
     w_penetration: float = 10.0  #: weight of the mean penetration depth over scored vertices (metres)
     w_semantic: float = 0.5  #: weight of the share of contact vertices touching a wrong label
     w_support: float = 0.5  #: "lie": weight of the share of body vertices not over the bed / sofa
     max_penetration_m: float = 0.01  #: candidates whose mean penetration exceeds this are invalid
+    max_depth_m: float = 0.03  #: shortlisted candidates with a vertex deeper than this are kept only if none is not
     same_action_penalty: bool = True  #: the paper's S
     w_same_action: float = 0.05  #: height of S: a Gaussian bump, the max over same-action anchors
     same_action_radius_m: float = 0.5  #: its standard deviation
@@ -207,13 +213,16 @@ class AnchorConfig(_Config):
     temperature: float = 0.01  #: ... with probabilities softmax(-score / temperature)
     refiner: bool = True  #: the paper's R (Place Refiner offsets)
     optimize: bool = True  #: L-BFGS anchor optimisation
-    opt_iterations: int = 10  #: L-BFGS iterations (paper: 10)
+    opt_iterations: int = 30  #: L-BFGS iterations (paper: 10; 30 with the stronger penetration weight takes a
+    #: lying body's deepest vertex from 5-10 cm to 1-5 cm inside the bed, docs/design.md "Stage 1")
     opt_lr: float = 1.0  #: L-BFGS initial step (strong-Wolfe line search; paper: 1e-3, see docs/design.md)
     w_opt_contact: float = 1.0
-    w_opt_penetration: float = 40.0
+    w_opt_penetration: float = 200.0
     w_opt_pose_reg: float = 0.05
     w_opt_orient_reg: float = 0.05
     w_opt_transl_reg: float = 1.0
+    w_opt_support: float = 50.0  #: the resting parts (lie: all but the arms; sit, stand: the soles) on a surface ...
+    opt_support_m: float = 0.02  #: ... from this far above it on
     checkpoint_dir: str = "data/checkpoints"  #: where `anchor_pose_cvae.pt` and `anchor_place_refiner.pt` live
 
     def __post_init__(self) -> None:
@@ -256,7 +265,8 @@ class PlanConfig(_Config):
     #: λ, weight of the feasibility term per edge, in cell lengths (chosen on Table 2, docs/results.md)
     lam: float = 3.0
     corner_cutting: bool = False  #: allow a diagonal step past a blocked orthogonal neighbour
-    snap_max_m: float = 1.0  #: an anchor off the walkable grid connects to a walkable cell at most this far
+    snap_max_m: float = 1.3  #: an anchor off the walkable grid connects to a walkable cell at most this far (the
+    #: middle of a double bed, 0.8 m in, is 1.0 m from the nearest cell a body stands on)
     avoid_margin_m: float = 0.2  #: avoid-regions grow by this (the body radius) before masking cells
     smooth_m: float = 0.25  #: Gaussian smoothing of the polyline, halved until it stays on walkable cells
     step_m: float = 0.05  #: spacing of the output polyline
@@ -307,11 +317,57 @@ DEFAULT_COMPLETION = CompletionConfig()
 
 
 @dataclass(frozen=True)
+class FootPlantConfig(_Config):
+    """Planted feet (`scenemotion.optimize.footplant`): on every stretch where the body is on its feet, a
+    footstep schedule along the pelvis's travel and a leg IK that holds each stance foot still on the floor.
+
+    Shares are of one gait cycle (two steps) per foot: flat (ankle still) + roll (heel up about the toes) +
+    swing = 1. Step length per leg length follows the form of Alexander's dimensionless walking relation,
+    stride / leg = `stride_coefficient` · (v² / g leg)^`stride_exponent` (Alexander 1984: 2.3 and 0.3 across
+    species), its coefficient fitted to the CMU walking clips the corpus uses (0.67 leg lengths a step at
+    0.72 m/s, `benchmarks/gait.py`), clamped to [`min_step_legs`, `max_step_legs`].
+    """
+
+    enabled: bool = True
+    on_feet_ratio: float = 0.45  #: pelvis at least this share of its standing height above the floor ...
+    max_tilt_deg: float = 60.0  #: ... and the trunk tilted less than this: the feet belong on the floor
+    upright_ratio: float = 0.65  #: only above this share of the standing pelvis height does the body step
+    min_frames: int = 8  #: shorter on-feet stretches are left as they are
+    flat_share: float = 0.45
+    roll_share: float = 0.15
+    swing_share: float = 0.40
+    toe_off_deg: float = 30.0  #: foot pitch at toe-off
+    swing_height_m: float = 0.10  #: ankle lift at mid-swing above the straight line from toe-off to landing
+    step_width_m: float = 0.11  #: ankle to ankle across the walking direction
+    turn_radius_m: float = 0.15  #: turning on the spot counts as this radius times the angle of travel
+    stride_coefficient: float = 3.1
+    stride_exponent: float = 0.3
+    pelvis_bob_m: float = 0.015  #: pelvis rise and fall (peak to peak) added over a step, at 0.64 leg lengths a step
+    min_step_legs: float = 0.3
+    max_step_legs: float = 0.85
+    move_m: float = 0.05  #: a foot whose position at the stretch's end is this far from its start steps
+    blend_frames: int = 6  #: the correction fades in and out over this many frames where a stretch starts or ends mid-motion
+
+    def __post_init__(self) -> None:
+        shares = (self.flat_share, self.roll_share, self.swing_share)
+        if min(shares) < 0 or abs(sum(shares) - 1.0) > 1e-6 or self.swing_share <= 0:
+            raise ConfigError(f"FootPlantConfig: flat_share + roll_share + swing_share must be 1 (swing > 0), "
+                              f"got {shares}")
+        if not 0 < self.on_feet_ratio <= self.upright_ratio or self.min_frames < 2 or self.blend_frames < 0:
+            raise ConfigError("FootPlantConfig: 0 < on_feet_ratio <= upright_ratio, min_frames >= 2, blend_frames >= 0")
+        if not 0 < self.min_step_legs <= self.max_step_legs:
+            raise ConfigError("FootPlantConfig: 0 < min_step_legs <= max_step_legs")
+
+
+DEFAULT_FOOT_PLANT = FootPlantConfig()
+
+
+@dataclass(frozen=True)
 class MotionOptimConfig(_Config):
     """Motion optimisation after completion (supplement; Wang et al. 2021): Adam on the whole sequence.
 
     Terms (`scenemotion.optimize.losses`): stance feet on the ground and not sliding, scene penetration
-    (SDF; the floor as a half-space), smoothness (second differences), fidelity to the synthesized
+    (SDF; the floor as a half-space), support (some vertex near a surface in every frame), smoothness (second differences), fidelity to the synthesized
     trajectory and pose, and the anchors (pinned by default, else the w_anchor term).
     """
 
@@ -320,6 +376,8 @@ class MotionOptimConfig(_Config):
     w_foot_contact: float = 100.0  #: m² gap of stance soles; 1 left stance feet up to 6 cm off the floor
     w_foot_skate: float = 1.0
     w_penetration: float = 10.0
+    w_support: float = 100.0  #: m² gap beyond `support_margin_m` between the body and its nearest surface, per frame
+    support_margin_m: float = 0.02  #: a frame whose nearest vertex is this close to a surface is supported
     w_smooth: float = 1.0
     w_fidelity: float = 1.0
     w_anchor: float = 1000.0  #: with pin_anchors=False: a mean over the few anchor frames, holds them to ~1 mm
@@ -330,6 +388,7 @@ class MotionOptimConfig(_Config):
     penetration_contact_tolerance_m: float = 0.02  #: buttocks and back may sink this far into seats and beds
     residual_sigma_frames: float = 2.0  #: residuals are smoothed in time by a Gaussian of this sigma (0: per frame)
     pin_anchors: bool = True  #: anchor frames keep their input exactly (else only the w_anchor term holds them)
+    plant: FootPlantConfig = FootPlantConfig()  #: planted feet before and after the Adam steps
 
     def __post_init__(self) -> None:
         if (self.iterations < 0 or not self.lr > 0 or self.penetration_vertex_stride < 1

@@ -102,9 +102,12 @@ class UnknownActionError(ScenemotionError):
 class NoPlacementError(ScenemotionError):
     """The scene has no valid place for an action (no seat for "sit", no bed or sofa for "lie")."""
 
-    def __init__(self, action: str, scene: str, problem: str) -> None:
+    def __init__(self, action: str, scene: str, problem: str, pose_dependent: bool = False) -> None:
         self.action = action
         self.scene = scene
+        #: True when another drawn pose may fit (every candidate of this pose penetrates), False when the
+        #: room itself has no place (no surface of the kind, none reachable)
+        self.pose_dependent = pose_dependent
         super().__init__(f"{scene}: no valid place for action {action!r} ({problem}); "
                          f"drop {action!r} from the actions or use a scene that affords it")
 
@@ -125,3 +128,12 @@ class UnreachableError(ScenemotionError):
 
 class MetricInputError(ScenemotionError):
     """An array given to a metric has the wrong shape, is empty or holds NaN/inf."""
+
+
+class SampleFailuresError(ScenemotionError):
+    """Every sample of a sequence failed (each sample's own error is in the report)."""
+
+    def __init__(self, what: str, errors: dict[int, str]) -> None:
+        self.errors = dict(errors)
+        first = "; ".join(f"sample {k}: {e}" for k, e in sorted(errors.items())[:3])
+        super().__init__(f"{what}: every sample failed ({first}{' …' if len(errors) > 3 else ''})")

@@ -13,9 +13,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from scenemotion.datasets.layout import FurnitureLayout, load_furniture
 from scenemotion.datasets.rooms import RoomFiles, make_room
 from scenemotion.io.atomic import write_bytes_atomic
+from scenemotion.io.layout import FurnitureLayout, load_furniture
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLES = (("living", 0), ("bedroom", 0), ("apartment", 0))

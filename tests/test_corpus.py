@@ -12,9 +12,9 @@ import torch
 
 from scenemotion.config import CorpusConfig
 from scenemotion.datasets.corpus.build import build_corpus
-from scenemotion.datasets.layout import load_furniture
 from scenemotion.geometry import preprocess_scene
 from scenemotion.io.corpus import load_corpus, read_manifest
+from scenemotion.io.layout import load_furniture
 
 SMALL = CorpusConfig(rooms=3, minutes_per_room=0.5, episode_s=30.0, seed=0)
 CORE = ("walk", "stand", "sit", "lie", "squat")
@@ -132,6 +132,82 @@ def test_lie_frames_have_a_horizontal_torso_on_a_bed_or_sofa(corpus, meshes, sce
         beds = [i for i in layout.items if i.label in ("bed", "sofa")]
         frames = lie[corpus.room_id[lie] == room]
         assert all(_inside_footprint(joints[f, pelvis, :2], beds) for f in frames[::10])
+
+
+def _lie_transition_frames(corpus):
+    """Per lie, the transition frames ('a_to_b') getting onto the bed or sofa and off it again: those between
+    the last stand or walk frame before the lie run and the first one after it (lying down, getting up)."""
+    out = []
+    for seq in np.unique(corpus.sequence_id[corpus.source == "procedural"]):
+        rows = np.flatnonzero(corpus.sequence_id == seq)
+        rows = rows[np.argsort(corpus.frame[rows])]
+        labels = corpus.action[rows]
+        upright = np.isin(labels, ("stand", "walk"))
+        lie = np.flatnonzero(labels == "lie")
+        for start in lie[np.concatenate([[True], np.diff(lie) > 1])]:
+            end = start
+            while end + 1 < len(labels) and labels[end + 1] == "lie":
+                end += 1
+            before = np.flatnonzero(upright[:start])
+            after = np.flatnonzero(upright[end + 1:]) + end + 1
+            lo = before[-1] + 1 if len(before) else 0
+            hi = after[0] if len(after) else len(labels)
+            span = np.arange(lo, hi)
+            out.append((rows[span], labels[span]))
+    return out
+
+
+def test_lying_down_and_getting_up_go_through_sitting_on_the_edge(corpus):
+    lies = _lie_transition_frames(corpus)
+    assert len(lies) >= 2
+    for _, labels in lies:
+        runs = [str(a) for k, a in enumerate(labels) if k == 0 or a != labels[k - 1]]
+        assert runs[:4] == ["stand_to_sit", "sit", "sit_to_lie", "lie"], runs
+        assert runs[-3:] == ["lie_to_sit", "sit", "sit_to_stand"], runs
+
+
+def test_getting_onto_and_off_a_bed_keeps_the_body_on_its_support(corpus, meshes, built, scenes, body):
+    """Lying down and getting up (every transition frame from standing to lying and back) rest the body on
+    what is under it: the lowest vertex at most 5 cm above the surface straight below it (the placements
+    allow their contact part 3 cm off the surface, plus 2 cm for the 5 cm SDF grid they measure with), no
+    vertex deeper than 2 cm into the scene (the placements' own limit; + 2 mm for the float32 codes), and
+    never both feet more than 20 cm off the floor while the pelvis is not over the bed or sofa (swing feet
+    lift 3-5 cm, a shuffle 10 cm: both feet that high with nothing under the pelvis is a body in the air).
+    The old single stand -> lie slerp swung the rigid body through the mattress (17 cm deep)."""
+    import open3d as o3d
+    import trimesh
+
+    root, _, _ = built
+    verts, joints = meshes
+    feet = [body.parts["left_foot"].numpy(), body.parts["right_foot"].numpy()]
+    lies = _lie_transition_frames(corpus)
+    assert len(lies) >= 2
+    casters = {}
+    worst = {"float": 0.0, "depth": 0.0, "feet_up_off_bed": 0}
+    for rows, labels in lies:
+        rows = rows[np.char.find(labels.astype(str), "_to_") >= 0]
+        room = corpus.room_id[rows[0]]
+        pre, layout = scenes[room]
+        if room not in casters:
+            mesh = trimesh.load(root / "a" / "rooms" / f"{room}.ply", force="mesh")
+            caster = o3d.t.geometry.RaycastingScene()
+            caster.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                                 o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+            casters[room] = caster
+        v = verts[rows]
+        rays = np.zeros((v.shape[0] * v.shape[1], 6), np.float32)
+        rays[:, :3] = v.reshape(-1, 3) + np.array([0.0, 0.0, 0.02], np.float32)  # from 2 cm up: the allowed depth
+        rays[:, 5] = -1.0
+        down = casters[room].cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().reshape(v.shape[:2]) - 0.02
+        floating = down.min(axis=1)
+        depth = -pre.sdf.query(v).min(axis=1)
+        beds = [i for i in layout.items if i.label in ("bed", "sofa")]
+        lifted = np.stack([v[:, f, 2].min(axis=1) for f in feet], axis=1).min(axis=1) - pre.floor.floor_z > 0.20
+        off_bed = np.array([not _inside_footprint(joints[r, 0, :2], beds) for r in rows])
+        worst["float"] = max(worst["float"], float(floating.max()))
+        worst["depth"] = max(worst["depth"], float(depth.max()))
+        worst["feet_up_off_bed"] += int((lifted & off_bed).sum())
+    assert worst["float"] <= 0.05 and worst["depth"] <= 0.022 and worst["feet_up_off_bed"] == 0, worst
 
 
 def test_every_action_is_in_train_and_test_and_no_room_is_in_both(corpus):

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from scenemotion.config import DEFAULT_POPULATE
-from scenemotion.datasets.layout import load_furniture
 from scenemotion.geometry.scene import load_scene
+from scenemotion.io.layout import load_furniture
 from scenemotion.io.matterport import read_house
 from scenemotion.pipeline.collection import discover_scenes
 from scenemotion.pipeline.context import scene_file

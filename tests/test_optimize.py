@@ -290,3 +290,29 @@ def test_bad_inputs_say_what_is_wrong(body, scene, sdf, spoiled):
         optimize_motion(body, sdf, scene.floor, pose, orient, transl, [0], fps=0.0)
     with pytest.raises(ConfigError):
         MotionOptimConfig(penetration_vertex_stride=0)
+
+
+def test_support_lowers_a_floating_body_onto_the_floor(body, scene, sdf, clean_walk):
+    """A walk lifted 12 cm off the floor mid-sequence (feet too high for stance) floats; the support term puts
+    some vertex back within a few cm of a surface in every frame, and without it the body stays up."""
+    pose, orient, transl = clean_walk
+    t = len(transl)
+    n = np.arange(t)
+    lift = 0.12 * np.clip(np.minimum(n, t - 1 - n) / 10.0, 0, 1)
+    up = transl.numpy().astype(np.float64).copy()
+    up[:, 2] += lift
+    up = torch.as_tensor(up, dtype=torch.float32)
+    anchors = np.array([0, t - 1])
+
+    def nearest_gap(res) -> np.ndarray:
+        with torch.no_grad():
+            v = body(res.pose, res.global_orient, res.transl).vertices
+        d = np.minimum(scene.sdf.query(v.reshape(-1, 3).numpy()).reshape(t, -1), v[..., 2].numpy() - scene.floor.floor_z)
+        return np.clip(d, 0, None).min(1)
+
+    with_support = optimize_motion(body, sdf, scene.floor, pose, orient, up, anchors, MotionOptimConfig(), FPS)
+    without = optimize_motion(body, sdf, scene.floor, pose, orient, up, anchors, MotionOptimConfig(w_support=0.0), FPS)
+    floating = lift > 0.11
+    assert nearest_gap(without)[floating].min() > 0.05
+    assert nearest_gap(with_support)[floating].max() < 0.04
+    assert with_support.losses_after["support"] < 0.1 * with_support.losses_before["support"]

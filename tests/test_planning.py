@@ -218,10 +218,10 @@ def test_a_few_training_steps_change_the_paths() -> None:
 
 def test_unreachable_goal_names_both_ends() -> None:
     w = _room(60, 40)
-    w[30, :] = False
-    scene = _Scene(w)
-    with pytest.raises(UnreachableError, match=r"\(0\.50, 1\.00\).*\(2\.50, 1\.00\)"):
-        plan(scene, (0.5, 1.0), (2.5, 1.0), method="standard")
+    w[30, :] = False  # a wall of unwalkable cells (this scene's SDF does not see it: the ends keep clear of
+    scene = _Scene(w)  # it by more than snap_max_m)
+    with pytest.raises(UnreachableError, match=r"\(0\.10, 1\.00\).*\(2\.90, 1\.00\)"):
+        plan(scene, (0.1, 1.0), (2.9, 1.0), method="standard")
     open_scene = _Scene(_room(60, 40))
     with pytest.raises(UnreachableError, match="avoid-region"):
         plan(open_scene, (0.5, 1.0), (2.5, 1.0), method="standard", avoid=[(1.2, -1.0, 1.4, 5.0)])

@@ -176,7 +176,10 @@ def test_optimisation_lowers_penetration_and_foot_skating(shipped) -> None:
     m = shipped.samples[0].metrics
     before = m["before_optimisation"]
     assert m["penetration_mean_m"] < before["penetration_mean_m"]
-    assert m["foot_skate_mps"] < 0.5 * before["foot_skate_mps"]  # the same stance feet, before and after
+    # the planted gait's own stance phases (gait events, not a speed threshold): the mid-stance ankle is still
+    assert m["stance_skate_mps"] is not None and m["stance_skate_mps"] <= 0.05
+    if before["stance_skate_mps"] is not None:
+        assert m["stance_skate_mps"] < before["stance_skate_mps"]
     assert m["non_collision"] >= before["non_collision"]
 
 
@@ -208,3 +211,61 @@ def test_cli_populates_and_reports_bad_input_in_one_line(checkpoints, tmp_path) 
     assert not (tmp_path / "out" / "apartment_0" / "sit-stand_seed3" / "sample_0" / "motion.glb").exists()
     bad = CliRunner().invoke(app, ["populate", str(ROOM), "--actions", "sit,fly", *common])
     assert bad.exit_code == 2 and "fly" in bad.output and "Traceback" not in bad.output
+
+
+def test_one_sample_that_cannot_be_made_does_not_discard_the_others(config, models, monkeypatch, tmp_path) -> None:
+    from scenemotion.errors import NoPlacementError
+    from scenemotion.ids import derive_seed, sample_seed, stage_seed
+
+    real = __import__("scenemotion.pipeline.stages", fromlist=["sample_anchors"]).sample_anchors
+    base = stage_seed(sample_seed(3, 1), "anchors")  # sample 1 of seed 3, every one of its draws
+    doomed = {base, *(derive_seed(base, "retry", t) for t in range(1, 10))}
+
+    def sample_anchors(scene, actions, n, seed, *args, **kwargs):
+        if seed in doomed:
+            raise NoPlacementError("sit", "apartment_0", "no reachable place (this test's)")
+        return real(scene, actions, n, seed, *args, **kwargs)
+
+    monkeypatch.setattr("scenemotion.pipeline.stages.sample_anchors", sample_anchors)
+    result = populate(ROOM, ACTIONS, 3, 3, config, out=tmp_path, models=models)
+    assert [s.index for s in result.samples] == [0, 2] and list(result.failures) == [1]
+    seq = tmp_path / "apartment_0" / "sit-lie-stand_seed3"
+    assert (seq / "sample_0" / "motion.npz").is_file() and (seq / "sample_2" / "motion.npz").is_file()
+    assert not (seq / "sample_1").exists()
+    report = json.loads((seq / "report.json").read_text())
+    assert report["status"] == "partial" and [s["sample"] for s in report["samples"]] == [0, 2]
+    (failed,) = report["failed_samples"]
+    assert failed["sample"] == 1 and failed["stage"] == "anchors" and "reachable" in failed["error"]
+    top = json.loads((tmp_path / "report.json").read_text())
+    assert top["scenes"]["apartment_0"]["status"] == "partial"
+
+
+def test_a_pose_that_fits_no_place_is_drawn_again(config, models, monkeypatch, tmp_path) -> None:
+    """Stage 1 redraws a sample whose drawn pose fits no candidate place (another pose may), but not one whose
+    room has no place at all: that error comes at once."""
+    from scenemotion.errors import NoPlacementError
+    from scenemotion.ids import sample_seed, stage_seed
+
+    real = __import__("scenemotion.pipeline.stages", fromlist=["sample_anchors"]).sample_anchors
+    first = stage_seed(sample_seed(4, 0), "anchors")
+    calls = []
+
+    def sample_anchors(scene, actions, n, seed, *args, **kwargs):
+        calls.append(seed)
+        if seed == first:
+            raise NoPlacementError("lie", "apartment_0", "every candidate penetrates (this test's)", pose_dependent=True)
+        return real(scene, actions, n, seed, *args, **kwargs)
+
+    monkeypatch.setattr("scenemotion.pipeline.stages.sample_anchors", sample_anchors)
+    result = populate(ROOM, ACTIONS, 1, 4, config, out=tmp_path / "redrawn", models=models)
+    assert [s.index for s in result.samples] == [0] and len(calls) == 2 and calls[0] == first != calls[1]
+
+    def no_room(scene, actions, n, seed, *args, **kwargs):
+        calls.append(seed)
+        raise NoPlacementError("lie", "apartment_0", "no bed or sofa (this test's)")
+
+    calls.clear()
+    monkeypatch.setattr("scenemotion.pipeline.stages.sample_anchors", no_room)
+    with pytest.raises(NoPlacementError, match="no bed or sofa"):
+        populate(ROOM, ACTIONS, 1, 4, config, out=tmp_path / "none", models=models)
+    assert len(calls) == 1

@@ -21,10 +21,10 @@ from scenemotion.datasets.furniture import (
     clear_model_cache,
     open_library,
 )
-from scenemotion.datasets.layout import FurnitureLayout, load_furniture
 from scenemotion.datasets.rooms import ROOM_KINDS, ROOM_LABELS, make_room
 from scenemotion.errors import ConfigError, SceneError
 from scenemotion.geometry.scene import load_scene
+from scenemotion.io.layout import FurnitureLayout, load_furniture
 
 LIBRARY_FILE = DEFAULT_LIBRARY_DIR / f"{DEFAULT_ROOM.library}.sh3f"
 SAMPLES = Path(__file__).resolve().parents[1] / "data" / "scenes"

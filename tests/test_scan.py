@@ -20,11 +20,11 @@ import trimesh
 from shapely.ops import unary_union
 
 from scenemotion.config import DEFAULT_ROOM, ScanConfig
-from scenemotion.datasets.layout import load_furniture
 from scenemotion.datasets.scan import ScanShell, make_scan_room, scan_room, scan_shell
 from scenemotion.errors import ConfigError, SemanticsError
 from scenemotion.geometry.scene import load_scene
 from scenemotion.geometry.sdf import raycasting_scene
+from scenemotion.io.layout import load_furniture
 
 FAST = ScanConfig(viewpoints=16, rays_per_viewpoint=40_000)
 SEED = 3

@@ -20,11 +20,12 @@ ALLOWED_LABELS = {"stand": ("floor",), "walk": ("floor",), "squat": ("floor",),
 
 
 def check_actions(actions: Iterable[str], known: Sequence[str] = ANCHOR_ACTIONS) -> tuple[str, ...]:
-    """The actions as a tuple; raises UnknownActionError (listing the known ones) on the first unknown one."""
+    """The actions as a tuple; raises UnknownActionError (listing the known ones) on the first unknown one.
+    An action may name its target furniture, `sit@armchair` (`anchors.targets`): the action is checked."""
     out = tuple(str(a).strip() for a in actions)
     for a in out:
-        if a not in known:
-            raise UnknownActionError(a, known)
+        if a.partition("@")[0].strip() not in known:
+            raise UnknownActionError(a.partition("@")[0].strip(), known)
     return out
 
 

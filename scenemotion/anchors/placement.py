@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Callable
 
 import numpy as np
 import torch
@@ -76,9 +77,12 @@ class SceneContext:
         """(nx, ny) bool: cells that can carry `kind` ("floor", "seat", "bed").
 
         Floor: walkable cells. Seat / bed: surface heights within the band, in connected patches of at
-        least `seat_min_area_m2` / `lie_min_area_m2` (a chair seat is not a bed).
+        least `seat_min_area_m2` / `lie_min_area_m2`; a bed also about a body long and a torso wide
+        (`lie_min_length_m`, `lie_min_width_m`: a chair seat or a coffee table is not a bed). When the scene
+        has semantics naming furniture a kind may rest on (ALLOWED_LABELS), only surfaces with those labels.
         """
-        key = (kind, config.seat_band_m, config.lie_band_m, config.seat_min_area_m2, config.lie_min_area_m2)
+        key = (kind, config.seat_band_m, config.lie_band_m, config.seat_min_area_m2, config.lie_min_area_m2,
+               config.lie_min_length_m, config.lie_min_width_m)
         if key not in self._masks:
             floor = self.scene.floor
             if kind == "floor":
@@ -87,18 +91,63 @@ class SceneContext:
                 lo, hi = config.seat_band_m if kind == "seat" else config.lie_band_m
                 above = floor.surface_z - floor.floor_z
                 mask = np.isfinite(above) & (above >= lo) & (above <= hi)
+                labelled = self.surface_labels_allowed("sit" if kind == "seat" else "lie")
+                if labelled is not None:
+                    mask &= labelled
                 comp, n = ndimage.label(mask)
                 area = np.bincount(comp.ravel(), minlength=n + 1) * floor.cell_m ** 2
                 min_area = config.seat_min_area_m2 if kind == "seat" else config.lie_min_area_m2
-                mask = mask & (area[comp] >= min_area)
+                big = area >= min_area
+                if kind == "bed":
+                    big &= _patch_extents_fit(comp, n, floor.cell_m, config.lie_min_length_m, config.lie_min_width_m)
+                mask = mask & big[comp]
             self._masks[key] = mask
         return self._masks[key]
 
+    @cached_property
+    def surface_label_map(self) -> np.ndarray | None:
+        """(nx, ny) label of the top surface of each column (the face nearest to the voxel just below it),
+        -1 where there is none; None without semantics."""
+        pre = self.scene
+        if pre.labels is None:
+            return None
+        spec, floor = pre.sdf.spec, pre.floor
+        top = np.where(np.isfinite(floor.surface_z), floor.surface_z, floor.floor_z) - 0.02
+        k = np.clip(np.rint((top - spec.origin[2]) / spec.voxel_m).astype(np.int64), 0, spec.shape[2] - 1)
+        ii, jj = np.indices(k.shape)
+        out = pre.labels[ii, jj, k].astype(np.int64)
+        return np.where(np.isfinite(floor.surface_z), out, -1)
 
-def candidate_nodes(ctx: SceneContext, action: str, config: AnchorConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Translation candidates for `action`: contact points (C, 2) on the stride grid and their support heights (C,).
+    def surface_labels_allowed(self, action: str) -> np.ndarray | None:
+        """(nx, ny) bool: columns whose top surface carries a label `action` may rest on; None when the
+        scene has no semantics or none of those labels (then geometry alone decides)."""
+        labels, allowed = self.surface_label_map, self.allowed_label_ids.get(action)
+        if labels is None or allowed is None or not len(allowed):
+            return None
+        ok = np.isin(labels, allowed)
+        return ok if ok.any() else None
 
-    Raises NoPlacementError when the scene has no support surface for the action.
+
+def _patch_extents_fit(comp: np.ndarray, n: int, cell_m: float, length_m: float, width_m: float) -> np.ndarray:
+    """(n + 1,) bool: whether patch k's principal extents (from its cells' covariance, a rectangle of the
+    same second moments) are at least `length_m` × `width_m`; index 0 (no patch) False."""
+    fit = np.zeros(n + 1, dtype=bool)
+    for k in range(1, n + 1):
+        ij = np.argwhere(comp == k).astype(np.float64) * cell_m
+        if len(ij) < 3:
+            continue
+        ev = np.sort(np.linalg.eigvalsh(np.cov(ij.T)))[::-1]
+        extent = np.sqrt(12.0 * np.clip(ev, 0, None)) + cell_m  # a uniform rectangle of side L has variance L²/12
+        fit[k] = extent[0] >= length_m and extent[1] >= width_m
+    return fit
+
+
+def candidate_nodes(ctx: SceneContext, action: str, config: AnchorConfig,
+                    target: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Translation candidates for `action`: contact points (C, 2) on the stride grid and their support heights (C,),
+    inside `target` (an (nx, ny) mask of the target furniture's columns) when given.
+
+    Raises NoPlacementError when the scene (or the target) has no support surface for the action.
     """
     floor = ctx.scene.floor
     step = max(1, int(round(config.candidate_stride_m / floor.cell_m)))
@@ -107,6 +156,8 @@ def candidate_nodes(ctx: SceneContext, action: str, config: AnchorConfig) -> tup
     ij = np.stack([ii.ravel(), jj.ravel()], axis=1)
     xy = floor.center_of(ij)
     h, ok = ctx.support_height(action, xy, config)
+    if target is not None:
+        ok &= target[np.clip(ij[:, 0], 0, nx - 1), np.clip(ij[:, 1], 0, ny - 1)]
     if not ok.any():
         kind = SUPPORT[action]
         if kind == "floor":
@@ -116,6 +167,11 @@ def candidate_nodes(ctx: SceneContext, action: str, config: AnchorConfig) -> tup
             what = "seat" if kind == "seat" else "bed or sofa"
             area = config.seat_min_area_m2 if kind == "seat" else config.lie_min_area_m2
             problem = f"no {what}: no surface of {area:g} m² or more {lo:.2f}-{hi:.2f} m above the floor"
+            if kind == "bed":
+                problem += (f", {config.lie_min_length_m:g} m long and {config.lie_min_width_m:g} m wide "
+                            "(a body's length: a coffee table or an armchair is not a bed)")
+        if target is not None:
+            problem += " in the target furniture"
         raise NoPlacementError(action, ctx.name, problem)
     return xy[ok], h[ok]
 
@@ -186,11 +242,12 @@ def _pair_points(template: PoseTemplate, vertex_idx: np.ndarray, nodes: np.ndarr
 
 
 def _terms(ctx: SceneContext, points: np.ndarray, is_contact: np.ndarray, action: str, exact: bool,
-           config: AnchorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(contact_m, penetration_m, semantic) of candidate bodies `points` (..., S, 3).
+           config: AnchorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(contact_m, penetration_m, semantic, on_support) of candidate bodies `points` (..., S, 3).
 
     For "lie" the semantic term also counts, times `w_support / w_semantic`, the share of vertices
-    that are not over the bed / sofa (a body lying across the bed's end, half in the air).
+    that are not over the bed / sofa (a body lying across the bed's end, half in the air); `on_support` is
+    the share that is (1 for other actions), and a lie candidate needs `lie_min_on_support` of it.
 
     Coarse (`exact=False`): the nearest SDF voxel; exact: trilinear. The floor maps share the SDF
     grid's x/y samples, so the voxel index also gives the floor-map cell.
@@ -204,8 +261,9 @@ def _terms(ctx: SceneContext, points: np.ndarray, is_contact: np.ndarray, action
     d = ctx.scene.sdf.query(points) if exact else values.ravel()[flat]
     dc = d[..., is_contact]
     contact = np.abs(dc).mean(-1)
-    # a vertex over no floor at all is outside the room (behind a wall, where the SDF is free space)
-    outside = ctx.no_floor.ravel()[u[..., 0] * ny + u[..., 1]]
+    # a vertex outside the room (behind a wall, under the floor) counts as deep in, however near the wall
+    region = ctx.scene.sdf.region
+    outside = (region.ravel()[flat] == 2) if region is not None else ctx.no_floor.ravel()[u[..., 0] * ny + u[..., 1]]
     pen = np.where(outside, OUTSIDE_DEPTH_M, np.maximum(-d, 0.0)).mean(-1)
     sem = np.zeros_like(contact)
     labels = ctx.scene.labels
@@ -215,19 +273,26 @@ def _terms(ctx: SceneContext, points: np.ndarray, is_contact: np.ndarray, action
         near = np.abs(dc) < 0.05
         wrong = near & ~np.isin(lab, allowed)
         sem = wrong.sum(-1) / np.maximum(near.sum(-1), 1)
-    if SUPPORT[action] == "bed" and config.w_support > 0:
+    on_support = np.ones_like(contact)
+    if SUPPORT[action] == "bed":
         over = ctx.support_mask("bed", config).ravel()[u[..., 0] * ny + u[..., 1]]
-        sem = sem + (config.w_support / max(config.w_semantic, 1e-9)) * (~over).mean(-1)
-    return contact, pen, sem
+        on_support = over.mean(-1)
+        if config.w_support > 0:
+            sem = sem + (config.w_support / max(config.w_semantic, 1e-9)) * (1.0 - on_support)
+        # a lying body rests whole on its bed: a limb far from every surface (a leg raised in the air) costs
+        sem = sem + (config.w_floating / max(config.w_semantic, 1e-9)) * np.maximum(d - config.lie_float_m, 0.0).mean(-1)
+    return contact, pen, sem, on_support
 
 
 def _combine(contact: np.ndarray, pen: np.ndarray, sem: np.ndarray, config: AnchorConfig) -> np.ndarray:
     return config.w_contact * contact + config.w_penetration * pen + config.w_semantic * sem
 
 
-def score_candidates(ctx: SceneContext, template: PoseTemplate, config: AnchorConfig) -> ScoredCandidates:
-    """Coarse POSA-like score of every candidate × yaw for one pose, vectorised in large chunks."""
-    nodes, heights = candidate_nodes(ctx, template.action, config)
+def score_candidates(ctx: SceneContext, template: PoseTemplate, config: AnchorConfig,
+                     target: np.ndarray | None = None) -> ScoredCandidates:
+    """Coarse POSA-like score of every candidate × yaw for one pose (inside `target` when given), vectorised
+    in large chunks."""
+    nodes, heights = candidate_nodes(ctx, template.action, config, target)
     yaws = yaw_angles(config.yaws)
     V = len(template.vertices)
     scored = np.union1d(np.arange(0, V, config.score_vertex_stride), template.contact)
@@ -235,7 +300,7 @@ def score_candidates(ctx: SceneContext, template: PoseTemplate, config: AnchorCo
     C, Y, S = len(nodes), len(yaws), len(scored)
     cc, yy = np.meshgrid(np.arange(C), np.arange(Y), indexing="ij")
     cc, yy = cc.ravel(), yy.ravel()
-    contact, pen, sem = (np.empty(C * Y) for _ in range(3))
+    contact, pen, sem, on = (np.empty(C * Y) for _ in range(4))
     rotated = np.einsum("yij,sj->ysi", rot_z(yaws), template.vertices[scored]).astype(np.float32)  # (Y, S, 3)
     transl = transl_for(template, nodes[:, None, :], np.broadcast_to(heights[:, None], (C, Y)), yaws[None, :],
                         config.contact_gap_m).reshape(C * Y, 3).astype(np.float32)
@@ -243,23 +308,32 @@ def score_candidates(ctx: SceneContext, template: PoseTemplate, config: AnchorCo
     for start in range(0, C * Y, chunk):
         sl = slice(start, start + chunk)
         pts = rotated[yy[sl]] + transl[sl, None, :]
-        contact[sl], pen[sl], sem[sl] = _terms(ctx, pts, is_contact, template.action, False, config)
+        contact[sl], pen[sl], sem[sl], on[sl] = _terms(ctx, pts, is_contact, template.action, False, config)
     shape = (C, Y)
-    contact, pen, sem = contact.reshape(shape), pen.reshape(shape), sem.reshape(shape)
+    contact, pen, sem, on = contact.reshape(shape), pen.reshape(shape), sem.reshape(shape), on.reshape(shape)
     score = _combine(contact, pen, sem, config)
-    valid = pen <= config.max_penetration_m
+    valid = (pen <= config.max_penetration_m) & (on >= _min_on_support(template.action, config))
     return ScoredCandidates(template, nodes, heights, yaws, score, valid, contact, pen, sem)
 
 
 def exact_scores(ctx: SceneContext, cands: ScoredCandidates, flat_idx: np.ndarray,
                  config: AnchorConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Exact (trilinear, all vertices) scores (P,) and validity (P,) of candidates `flat_idx` (indices into (C, Y))."""
+    """Exact (trilinear, all vertices) scores (P,) and validity (P,) of candidates `flat_idx` (indices into (C, Y)):
+    valid when the mean penetration, the share over a bed (lie) and the deepest vertex (`max_depth_m`: a shin
+    through a sofa's armrest hardly moves the mean) are within bounds."""
     c, y = np.divmod(flat_idx, len(cands.yaws))
     tpl = cands.template
     allv = np.arange(len(tpl.vertices))
     pts = _pair_points(tpl, allv, cands.nodes[c], cands.heights[c], cands.yaws[y], config)
-    contact, pen, sem = _terms(ctx, pts, np.isin(allv, tpl.contact), tpl.action, True, config)
-    return _combine(contact, pen, sem, config), pen <= config.max_penetration_m
+    contact, pen, sem, on = _terms(ctx, pts, np.isin(allv, tpl.contact), tpl.action, True, config)
+    deepest = np.maximum(-ctx.scene.sdf.query(pts), 0.0).max(-1)
+    valid = ((pen <= config.max_penetration_m) & (on >= _min_on_support(tpl.action, config))
+             & (deepest <= config.max_depth_m))
+    return _combine(contact, pen, sem, config), valid
+
+
+def _min_on_support(action: str, config: AnchorConfig) -> float:
+    return config.lie_min_on_support if SUPPORT[action] == "bed" else 0.0
 
 
 def same_action_penalty(nodes: np.ndarray, placed_xy: np.ndarray, config: AnchorConfig) -> np.ndarray:
@@ -278,12 +352,21 @@ def same_action_penalty(nodes: np.ndarray, placed_xy: np.ndarray, config: Anchor
 SHORTLIST_FACTOR = 4
 
 
+#: reachability is checked on shortlists of this many candidates at a time, best first
+REACH_WINDOW = 40
+
+Reachable = Callable[[np.ndarray], np.ndarray]  #: pelvis positions (P, 2) -> whether a body can get there (P,)
+
+
 def select_candidate(ctx: SceneContext, cands: ScoredCandidates, placed_xy: np.ndarray, config: AnchorConfig,
-                     generator: torch.Generator, use_penalty: bool | None = None) -> tuple[int, int, float]:
+                     generator: torch.Generator, use_penalty: bool | None = None,
+                     reachable: Reachable | None = None) -> tuple[int, int, float]:
     """(node index, yaw index, exact score) drawn among the `top_k` best valid candidates, softmax(-score / T).
 
     `placed_xy` (M, 2): contact points of anchors already placed with the same action (for S). The
-    coarse ranking (with S) gives a shortlist of SHORTLIST_FACTOR × top_k, re-scored exactly.
+    coarse ranking (with S) gives a shortlist of SHORTLIST_FACTOR × top_k, re-scored exactly. With
+    `reachable`, only candidates whose pelvis a body can reach from the walkable floor count; when the
+    shortlist has none, the ranking is walked on, REACH_WINDOW at a time, until some are found.
     """
     action = cands.template.action
     use_penalty = config.same_action_penalty if use_penalty is None else use_penalty
@@ -293,13 +376,18 @@ def select_candidate(ctx: SceneContext, cands: ScoredCandidates, placed_xy: np.n
     flat = total.ravel()
     finite = np.flatnonzero(np.isfinite(flat))
     if len(finite) == 0:
-        raise NoPlacementError(action, ctx.name, f"every candidate penetrates the scene by more than "
-                               f"{config.max_penetration_m * 100:.0f} mm on average")
-    short = finite[np.argsort(flat[finite], kind="stable")[:SHORTLIST_FACTOR * config.top_k]]
+        problem = f"every candidate penetrates the scene by more than {config.max_penetration_m * 100:.0f} mm on average"
+        if SUPPORT[action] == "bed":
+            problem += f" or has less than {100 * config.lie_min_on_support:.0f} % of the body over its bed or sofa"
+        raise NoPlacementError(action, ctx.name, problem, pose_dependent=True)
+    ranked = finite[np.argsort(flat[finite], kind="stable")]
+    short = ranked[:SHORTLIST_FACTOR * config.top_k]
     exact, ok = exact_scores(ctx, cands, short, config)
     exact = exact + penalty[short // len(cands.yaws)]
     if ok.any():
         short, exact = short[ok], exact[ok]
+    if reachable is not None:
+        short, exact = _reachable_first(ctx, cands, ranked, short, exact, penalty, config, reachable)
     order = np.argsort(exact, kind="stable")[:config.top_k]
     best, best_score = short[order], exact[order]
     logits = -(best_score - best_score[0]) / config.temperature
@@ -307,3 +395,30 @@ def select_candidate(ctx: SceneContext, cands: ScoredCandidates, placed_xy: np.n
     j = int(torch.multinomial(probs, 1, generator=generator))
     c, y = divmod(int(best[j]), len(cands.yaws))
     return c, y, float(best_score[j])
+
+
+def _pelvis_xy(cands: ScoredCandidates, flat_idx: np.ndarray, config: AnchorConfig) -> np.ndarray:
+    c, y = np.divmod(flat_idx, len(cands.yaws))
+    return transl_for(cands.template, cands.nodes[c], cands.heights[c], cands.yaws[y], config.contact_gap_m)[:, :2]
+
+
+def _reachable_first(ctx: SceneContext, cands: ScoredCandidates, ranked: np.ndarray, short: np.ndarray,
+                     exact: np.ndarray, penalty: np.ndarray, config: AnchorConfig,
+                     reachable: Reachable) -> tuple[np.ndarray, np.ndarray]:
+    """The reachable part of the shortlist, or of the next windows of the ranking when it has none;
+    NoPlacementError when no candidate at all can be reached."""
+    keep = reachable(_pelvis_xy(cands, short, config))
+    if keep.any():
+        return short[keep], exact[keep]
+    seen = set(short.tolist())
+    rest = np.array([i for i in ranked if i not in seen], dtype=np.int64)
+    for start in range(0, len(rest), REACH_WINDOW):
+        window = rest[start:start + REACH_WINDOW]
+        keep = reachable(_pelvis_xy(cands, window, config))
+        if keep.any():
+            window = window[keep]
+            score, _ = exact_scores(ctx, cands, window, config)
+            return window, score + penalty[window // len(cands.yaws)]
+    raise NoPlacementError(cands.template.action, ctx.name,
+                           "no reachable place: every candidate is out of reach of the walkable floor (no walkable "
+                           "cell nearby from which a body can get there past walls and furniture)")

@@ -21,6 +21,7 @@ from scenemotion.anchors.checkpoints import AnchorModels, load_models
 from scenemotion.anchors.optimize import optimize_anchors
 from scenemotion.anchors.placement import (
     PoseTemplate,
+    Reachable,
     SceneContext,
     score_candidates,
     select_candidate,
@@ -28,6 +29,7 @@ from scenemotion.anchors.placement import (
 )
 from scenemotion.body import load_body
 from scenemotion.body.base import BodyModel
+from scenemotion.body.parts import arm_vertices
 from scenemotion.body.pose_code import rotmat_to_6d, rotmat_to_yaw, sixd_to_rotmat, with_heading
 from scenemotion.config import DEFAULT_ANCHORS, AnchorConfig
 from scenemotion.errors import ConfigError
@@ -96,13 +98,32 @@ def refiner_inputs(ctx: SceneContext, x: torch.Tensor, yaw: np.ndarray, nodes: n
     return torch.as_tensor(feats, dtype=torch.float32), anchor
 
 
+def resting_vertices(body: BodyModel, action: str) -> np.ndarray:
+    """The vertices of a body doing `action` that rest on something: lying, all of them (the arms on the bed
+    or on the body, `anchors.optimize.resting_distance`); otherwise the soles (a seated body's buttocks are
+    its contact part already)."""
+    if action == "lie":
+        return np.arange(body.num_vertices)
+    return body.parts["soles"].cpu().numpy()
+
+
+def body_arms(body: BodyModel) -> torch.Tensor:
+    """The arm vertex ids of `body` (`body.parts.arm_vertices`)."""
+    return torch.as_tensor(arm_vertices(body.skin_weights.detach().cpu().numpy(), body.joint_names, body.parents,
+                                        body.part_bones))
+
+
 def sample_anchors(scene: PreprocessedScene, actions: Sequence[str], n_samples: int = 1, seed: int = 0,
                    config: AnchorConfig = DEFAULT_ANCHORS, *, models: AnchorModels | None = None,
-                   body: BodyModel | None = None, scene_name: str = "<scene>") -> Anchors:
+                   body: BodyModel | None = None, scene_name: str = "<scene>", reachable: Reachable | None = None,
+                   targets: Sequence[np.ndarray | None] | None = None) -> Anchors:
     """K = `n_samples` samples of anchors for `actions` in `scene`; the same inputs and seed give the same anchors.
 
-    Raises UnknownActionError for an action the pose CVAE does not know and NoPlacementError when the
-    scene has no valid place for one of the actions.
+    `reachable(pelvis_xy (P, 2)) -> (P,) bool`: only candidates a body can get to count (e.g. an approach
+    in the walkable region the sequence uses, `planning.approach.Approaches`). `targets`: per action an
+    (nx, ny) mask of the furniture it must use (`anchors.targets`), or None. Raises UnknownActionError
+    for an action the pose CVAE does not know and NoPlacementError when the scene has no valid (reachable)
+    place for one of the actions.
     """
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
@@ -135,8 +156,9 @@ def sample_anchors(scene: PreprocessedScene, actions: Sequence[str], n_samples: 
         placed: dict[str, list[np.ndarray]] = {}
         for i, a in enumerate(actions):
             b = k * len(actions) + i
-            cands = score_candidates(ctx, templates[b], config)
-            c, y, score[b] = select_candidate(ctx, cands, np.array(placed.get(a, [])).reshape(-1, 2), config, gen)
+            cands = score_candidates(ctx, templates[b], config, targets[i] if targets is not None else None)
+            c, y, score[b] = select_candidate(ctx, cands, np.array(placed.get(a, [])).reshape(-1, 2), config, gen,
+                                              reachable=reachable)
             nodes[b], heights[b], yaw[b] = cands.nodes[c], cands.heights[c], cands.yaws[y]
             placed.setdefault(a, []).append(nodes[b])
     timings["place_s"] = time.perf_counter() - t1
@@ -169,7 +191,10 @@ def sample_anchors(scene: PreprocessedScene, actions: Sequence[str], n_samples: 
         mask = torch.zeros(B, body.num_vertices, dtype=torch.bool)
         for b, tpl in enumerate(templates):
             mask[b, torch.as_tensor(tpl.contact)] = True
-        res = optimize_anchors(body, ctx.torch_sdf, pose, orient, transl_t, mask, config)
+        support = torch.zeros(B, body.num_vertices, dtype=torch.bool)
+        for b, a in enumerate(flat):
+            support[b, torch.as_tensor(resting_vertices(body, a))] = True
+        res = optimize_anchors(body, ctx.torch_sdf, pose, orient, transl_t, mask, config, support, body_arms(body))
         pose, orient, transl_t = res.pose, res.global_orient, res.transl
         opt_meta = {"loss_before": res.loss_before, "loss_after": res.loss_after}
     timings["optimize_s"] = time.perf_counter() - t3

@@ -43,6 +43,7 @@ ANNY_PART_BONES = PartBones(
     seat=("root", "pelvis.L", "pelvis.R", "upperleg01.L", "upperleg01.R", "upperleg02.L", "upperleg02.R"),
     back=("spine05", "spine04", "spine03", "spine02", "spine01"),
     pelvis="root", left_knee="lowerleg01.L", right_knee="lowerleg01.R", neck="neck01",
+    left_hip="upperleg01.L", right_hip="upperleg01.R",
 )
 
 

@@ -40,6 +40,8 @@ class PartBones:
     left_knee: str
     right_knee: str
     neck: str
+    left_hip: str = ""  #: the thigh's head (the leg IK rotates the leg about it); "" when the rig has none
+    right_hip: str = ""
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -98,3 +100,75 @@ def contact_parts(rest_vertices: np.ndarray, faces: np.ndarray, skin_weights: np
     hands = weight(bones.left_hand + bones.right_hand)
     parts["hands"] = np.flatnonzero(hands)
     return {k: parts[k].astype(np.int64) for k in PART_NAMES}
+
+
+def arm_joints(joint_names: Sequence[str], parents: Sequence[int], bones: PartBones) -> list[int]:
+    """Indices of the joints of both arms: each hand bone's ancestors up to (not including) the first joint the
+    neck also hangs from (the spine), and everything below them (hands, fingers)."""
+    names = list(joint_names)
+
+    def ancestors(j: int) -> list[int]:
+        out = []
+        while j >= 0:
+            out.append(j)
+            j = int(parents[j])
+        return out
+
+    trunk = set(ancestors(names.index(bones.neck)))
+    roots = []
+    for hand in (bones.left_hand[0], bones.right_hand[0]):
+        chain = [j for j in ancestors(names.index(hand)) if j not in trunk]
+        roots.append(chain[-1])  # the arm's top joint (clavicle or shoulder)
+    arms = set()
+    for j in range(len(names)):
+        if any(a in roots for a in ancestors(j)):
+            arms.add(j)
+    return sorted(arms)
+
+
+def arm_vertices(skin_weights: np.ndarray, joint_names: Sequence[str], parents: Sequence[int],
+                 bones: PartBones) -> np.ndarray:
+    """Sorted indices of the vertices the arm joints (`arm_joints`) move by at least `MIN_WEIGHT`."""
+    idx = arm_joints(joint_names, parents, bones)
+    return np.flatnonzero(skin_weights[:, idx].sum(axis=1) >= MIN_WEIGHT).astype(np.int64)
+
+
+def _descendants(roots: Sequence[int], parents: Sequence[int]) -> list[int]:
+    out = []
+    for j in range(len(parents)):
+        k = j
+        while k >= 0 and k not in roots:
+            k = int(parents[k])
+        if k >= 0:
+            out.append(j)
+    return out
+
+
+def limb_vertices(skin_weights: np.ndarray, joint_names: Sequence[str], parents: Sequence[int],
+                  bones: PartBones) -> dict[str, np.ndarray]:
+    """Vertex ids (by `MIN_WEIGHT` of their joints' skinning) of each limb and limb end: `left_leg`,
+    `right_leg` (the hip and below), `left_arm`, `right_arm` (`arm_joints`), `head` (the neck and above),
+    `left_foot`, `right_foot`, `left_hand`, `right_hand` (the part bones). Empty where the rig names no
+    such joint."""
+    names = list(joint_names)
+
+    def ids(joints: Sequence[int]) -> np.ndarray:
+        if not len(joints):
+            return np.zeros(0, np.int64)
+        return np.flatnonzero(skin_weights[:, list(joints)].sum(axis=1) >= MIN_WEIGHT).astype(np.int64)
+
+    arms = set(arm_joints(joint_names, parents, bones))
+    out = {}
+    for side in ("left", "right"):
+        hip = getattr(bones, f"{side}_hip")
+        out[f"{side}_leg"] = ids(_descendants([names.index(hip)], parents) if hip else [])
+        hand = names.index(getattr(bones, f"{side}_hand")[0])
+        top = hand
+        while int(parents[top]) in arms:
+            top = int(parents[top])
+        out[f"{side}_arm"] = ids(_descendants([top], parents))
+        out[f"{side}_foot"] = ids([names.index(n) for n in getattr(bones, f"{side}_foot")])
+        out[f"{side}_hand"] = ids([names.index(n) for n in getattr(bones, f"{side}_hand")])
+    out["head"] = ids(_descendants([names.index(bones.neck)], parents))
+    return out
+

@@ -33,6 +33,7 @@ SMPLX_PART_BONES = PartBones(
     seat=("pelvis", "left_hip", "right_hip"),
     back=("spine1", "spine2", "spine3"),
     pelvis="pelvis", left_knee="left_knee", right_knee="right_knee", neck="neck",
+    left_hip="left_hip", right_hip="right_hip",
 )
 
 

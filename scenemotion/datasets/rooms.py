@@ -28,9 +28,9 @@ from scenemotion.datasets.furniture import (
     primitive_model,
     warn_primitives,
 )
-from scenemotion.datasets.layout import FURNITURE_FORMAT, RoomRect
 from scenemotion.errors import ConfigError, FurnitureLibraryError
 from scenemotion.io.atomic import write_bytes_atomic
+from scenemotion.io.layout import FURNITURE_FORMAT, RoomRect
 
 #: fixed label vocabulary of the `.labels.json` sidecar; the index is the label id
 ROOM_LABELS: tuple[str, ...] = ("floor", "wall", "bed", "sofa", "chair", "table", "storage", "other")

@@ -50,12 +50,12 @@ from shapely.geometry import box as shapely_box
 from shapely.ops import unary_union
 
 from scenemotion.config import DEFAULT_ROOM, DEFAULT_SCAN, RoomConfig, ScanConfig
-from scenemotion.datasets.layout import FurnitureLayout, load_furniture
 from scenemotion.datasets.rooms import LABELS_FORMAT, make_room, ply_bytes
 from scenemotion.errors import ConfigError, NoFloorError, SemanticsError
 from scenemotion.geometry.scene import labels_path_for, load_scene
 from scenemotion.geometry.sdf import raycasting_scene
 from scenemotion.io.atomic import write_bytes_atomic
+from scenemotion.io.layout import FurnitureLayout, load_furniture
 
 #: scanner viewpoints keep at least this distance from every surface (walls, furniture, floor, at every
 #: height) and stand at least this far outside every furniture footprint

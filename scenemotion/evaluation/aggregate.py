@@ -13,6 +13,7 @@ import numpy as np
 import scenemotion.evaluation.anchors_table as anchors_table
 import scenemotion.evaluation.motion_table as motion_table
 import scenemotion.evaluation.paths_table as paths_table
+import scenemotion.evaluation.plausibility_table as plausibility_table
 from scenemotion.errors import ConfigError
 from scenemotion.evaluation.paper import paper_numbers
 from scenemotion.evaluation.stats import RunningGaussian, StageTimer
@@ -32,6 +33,7 @@ def aggregate(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """
     rooms = [p for p in parts if p.get("kind") == "room"]
     refs = [p for p in parts if p.get("kind") == "reference"]
+    gait_refs = [p for p in parts if p.get("kind") == "gait_reference"]
     if not rooms:
         raise ConfigError("aggregate: no room parts; evaluate at least one room (evaluate_room)")
     if len(refs) > 1:
@@ -54,6 +56,9 @@ def aggregate(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "table1": anchors_table.pool([p["anchors"] for p in rooms if "anchors" in p]),
         "table2": paths_table.pool([p["paths"] for p in rooms if "paths" in p]),
         "table3": motion_table.pool([p["motion"] for p in motion], [_arrays(p["stats"]) for p in motion], train),
+        "plausibility": plausibility_table.pool([{**p["plausibility"], "room_id": p["room_id"]} for p in rooms
+                                                 if "plausibility" in p]),
+        "gait_reference": ({"columns": gait_refs[0]["columns"], "notes": gait_refs[0]["notes"]} if gait_refs else {}),
         "timings": StageTimer.total(p["timings"] for p in rooms),
         "wall_s": {**{p["room_id"]: p["wall_s"] for p in rooms}, **({"reference": refs[0]["wall_s"]} if refs else {})},
         "plots": {"paths": {p["room_id"]: p["plots"]["paths"] for p in rooms if "paths" in p["plots"]}},

@@ -28,11 +28,11 @@ from scenemotion.anchors.placement import (
 from scenemotion.anchors.sample import make_templates, refiner_inputs
 from scenemotion.body.pose_code import rotmat_to_6d, rotmat_to_yaw, sixd_to_rotmat, with_heading
 from scenemotion.config import AnchorConfig
-from scenemotion.datasets.layout import FurnitureLayout
 from scenemotion.errors import NoPlacementError
 from scenemotion.evaluation.rooms import LoadedRoom
 from scenemotion.evaluation.settings import EvalSettings
 from scenemotion.ids import derive_seed
+from scenemotion.io.layout import FurnitureLayout
 from scenemotion.metrics import (
     anchor_features,
     body_sdf_values,

@@ -170,6 +170,65 @@ STAGE_ORDER = ("anchors", "anchors: pose", "anchors: place", "anchors: refine", 
                "completion (ours)", "completion (ours_star)", "completion (linear)", "optimisation", "body")
 
 
+#: the gait statistics of the plausibility table, with the share of the mocap value the issue asks for
+GAIT_ROWS = (("stance_ratio", "stance ratio (foot planted)", 2), ("step_length_legs", "step length / leg length", 2),
+             ("mid_stance_speed_mps", "mid-stance ankle speed (m/s)", 3), ("swing_height_m", "swing height (m)", 3),
+             ("alternation", "left/right alternation", 2), ("stride_time_cv", "stride-time CV", 3),
+             ("pelvis_bob_m", "pelvis bob (m, p-p)", 3), ("cadence_spm", "cadence (steps/min)", 0),
+             ("speed_mps", "walking speed (m/s)", 2), ("segments", "walking runs", 0), ("seconds", "seconds", 0))
+
+
+def plausibility_markdown(p: dict[str, Any], s: dict[str, Any]) -> list[str]:
+    """The plausibility table (`plausibility_table.pool`): failures, furniture, physical measures, anchor support."""
+    pct = lambda x: fmt(_pct(x), 2)  # noqa: E731
+    lines = [f"{p['rooms']} rooms × {s['plausibility_seeds']} seeds of `{','.join(s['plausibility_actions'])}` "
+             f"(lie left out where nothing affords it), one sample each: {p['samples']} samples, {p['frames']} frames. "
+             "Measured as report.json measures every sample; definitions in docs/design.md, section Metrics.", ""]
+    rows = [["sequences failing", f"{len(p['failed_sequences'])} of {p['sequences']}"],
+            ["samples failing (in sequences that ran)", f"{len(p['failed_samples'])}"],
+            ["of those failures: reachability", f"{p['reachability_failures']}"],
+            ["non-collision (vertices)", f"{pct(p['non_collision'])} %"],
+            ["frames with a vertex ≥ 5 cm inside the scene", f"{pct(p['deep_penetration'])} %"],
+            ["frames with a vertex outside the room", f"{pct(p['outside_room'])} %"],
+            ["floating frames (no vertex within 3 cm)", f"{pct(p['floating_frames'])} %"],
+            ["contact within 2 cm (per frame)", f"{pct(p['contact_2cm'])} %"],
+            ["largest vertex move per frame (m)", f"{fmt(p['max_vertex_move_m'], 3)} (median over samples "
+                                                   f"{fmt(p['median_max_vertex_move_m'], 3)})"]]
+    lines += _table(["measure", "value"], rows)
+    lines += ["", "Per action, at the anchor frames: the right furniture (by the room's semantics / by the furniture "
+              "item under the contact point), the share of limb ends resting on something and how high the "
+              "highest one is (a raised leg, an arm in the air):", ""]
+    arows = [[a, str(c["anchors"]), pct(c["semantic"]), pct(c["furniture"]), pct(c["resting"]),
+              fmt(c["lifted_max_m"], 3), pct(c["lifted_over_10cm"])] for a, c in p["per_action"].items()]
+    lines += _table(["action", "anchors", "semantics ok %", "furniture ok %", "limbs resting %", "highest limb (m)",
+                     "anchors with a limb > 10 cm up %"], arows)
+    failures = p["failed_sequences"] + p["failed_samples"]
+    if failures:
+        lines += ["", "Failures:", ""] + [f"- {f['room']} seed {f['seed']}: {f['error'][:240]}" for f in failures]
+    return lines
+
+
+def gait_markdown(p: dict[str, Any], ref: dict[str, Any]) -> list[str]:
+    """The gait table: the synthesized steady walking beside the reference columns, with ratios to the mocap."""
+    columns = {"synthesized": p.get("gait", {}), **ref.get("columns", {})}
+    mocap = columns.get("CMU mocap")
+    header = ["statistic"] + list(columns) + (["synthesized / mocap"] if mocap else [])
+    rows = []
+    for key, label, nd in GAIT_ROWS:
+        cells = [label] + [fmt(c.get(key), nd) for c in columns.values()]
+        if mocap:
+            a, b = columns["synthesized"].get(key), mocap.get(key)
+            ok = a is not None and b is not None and abs(b) > 1e-9 and key not in ("segments", "seconds")
+            cells.append(fmt(a / b, 2) if ok else "")
+        rows.append(cells)
+    lines = ["Steady walking (pelvis upright and moving ≥ 0.3 m/s; `metrics.gait.steady_walking`) of the synthesized "
+             "sequences, the corpus' walks and the CMU walking clips the corpus uses, by the same statistics "
+             "(`metrics.gait`); medians over walking runs.", ""] + _table(header, rows)
+    for name, why in ref.get("notes", {}).items():
+        lines += ["", f"{name}: not measured ({why})."]
+    return lines
+
+
 def timings_markdown(timings: dict[str, Any]) -> list[str]:
     """Time per stage, ms per unit (an anchor, a path, a motion, a frame), one torch thread."""
     order = sorted(timings, key=lambda n: STAGE_ORDER.index(n) if n in STAGE_ORDER else len(STAGE_ORDER))
@@ -183,8 +242,10 @@ def results_markdown(results: dict[str, Any]) -> str:
     """RESULTS.md: what was evaluated, then every table that was measured, the timings and the plots."""
     s = results["settings"]
     rooms = ", ".join(f"{r['room_id']}" for r in results["rooms"])
-    where = "the corpus test split: rooms unseen in training" if all(r["split"] == "test" for r in results["rooms"]) \
-        else "a folder of scene meshes, without human reference motion"
+    splits = {r["split"] for r in results["rooms"]}
+    where = ("the corpus test split: rooms unseen in training" if splits == {"test"} else
+             "make-room rooms no training corpus used and their scans, without human reference motion"
+             if splits == {"unseen"} else "a folder of scene meshes, without human reference motion")
     lines = ["# Evaluation results", "",
              f"Rooms: {rooms} ({where}). Seed {s['seed']}; settings digest `{results['settings_digest']}`.",
              "Checkpoints: " + ", ".join(f"{k} `{v[:12]}`" for k, v in sorted(results["checkpoints"].items())) + "."]
@@ -197,6 +258,9 @@ def results_markdown(results: dict[str, Any]) -> str:
     for key, title, render in sections:
         if results.get(key):
             lines += ["", title, ""] + render(results[key], s)
+    if results.get("plausibility"):
+        lines += ["", "## Plausibility in rooms never seen", ""] + plausibility_markdown(results["plausibility"], s)
+        lines += ["", "## Gait", ""] + gait_markdown(results["plausibility"], results.get("gait_reference", {}))
     if results["timings"]:
         lines += ["", "## Time per stage", ""] + timings_markdown(results["timings"])
     plots = results.get("plot_files", {})

@@ -15,6 +15,7 @@ from typing import Any
 from scenemotion.evaluation.anchors_table import anchor_table_room
 from scenemotion.evaluation.motion_table import corpus_gaussian, motion_table_room
 from scenemotion.evaluation.paths_table import path_table_room
+from scenemotion.evaluation.plausibility_table import gait_reference, plausibility_room
 from scenemotion.evaluation.plots import plot_path_overlay
 from scenemotion.evaluation.rooms import RoomSpec, load_room
 from scenemotion.evaluation.settings import EvalSettings
@@ -74,6 +75,10 @@ def evaluate_room(room: RoomSpec, settings: EvalSettings, models: PipelineModels
             part["motion"], arrays = motion_table_room(loaded, settings, timer)
             part["stats"] = str(write_npz(stats_dir / f"{rid}.stats.npz", arrays))
             wall["motion"] = time.perf_counter() - t
+        if "plausibility" in settings.tables:
+            t = time.perf_counter()
+            part["plausibility"] = plausibility_room(loaded, settings, cache_root)
+            wall["plausibility"] = time.perf_counter() - t
     part["timings"] = timer.stages
     part["wall_s"] = {**wall, "total": time.perf_counter() - t0}
     return part
@@ -98,3 +103,14 @@ def evaluate_reference(corpus: str | Path, settings: EvalSettings, *, stats_dir:
     return {"format": FORMAT, "kind": "reference", "corpus": str(corpus), "stats": str(stats),
             "train_frames": gauss.n, "train_rooms": sorted(set(train.room_id.astype(str).tolist())),
             "settings_digest": settings.digest(), "wall_s": {"total": time.perf_counter() - t0}}
+
+
+def evaluate_gait_reference(corpus: str | Path | None, settings: EvalSettings) -> dict[str, Any]:
+    """The plausibility table's gait reference columns (CMU mocap, the corpus' walks) as a part for `aggregate`."""
+    t0 = time.perf_counter()
+    with single_thread():
+        body = load_eval_models(settings).body
+        ref = gait_reference(corpus, body)
+    return {"format": FORMAT, "kind": "gait_reference", "corpus": str(corpus) if corpus is not None else None,
+            **ref, "settings_digest": settings.digest(), "wall_s": {"total": time.perf_counter() - t0}}
+

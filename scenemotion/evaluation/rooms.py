@@ -13,13 +13,13 @@ import numpy as np
 from scenemotion.anchors.placement import SceneContext
 from scenemotion.completion.context import SceneSurface
 from scenemotion.config import PopulateConfig
-from scenemotion.datasets.layout import FurnitureLayout, load_furniture
 from scenemotion.errors import InputFileError
 from scenemotion.geometry.preprocess import preprocess_scene
 from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.geometry.sdf_torch import TorchSDF
 from scenemotion.ids import scene_id_of
 from scenemotion.io.corpus import MANIFEST, Corpus, load_corpus, read_manifest
+from scenemotion.io.layout import FurnitureLayout, load_furniture
 from scenemotion.optimize import GridSampleSDF
 from scenemotion.pipeline.models import PipelineModels
 from scenemotion.planning.plan import Planner
@@ -74,9 +74,49 @@ def _furniture_beside(mesh: Path) -> str | None:
     return str(furniture) if furniture.is_file() else None
 
 
-def resolve_rooms(rooms: str, corpus: str | Path = "corpus") -> list[RoomSpec]:
-    """`rooms="test"`: the corpus' test split; anything else: a folder of scene meshes."""
-    return corpus_rooms(corpus) if rooms == "test" else folder_rooms(rooms)
+#: the first `make-room` seed of the unseen rooms: the training corpus takes seeds 1000 · corpus seed + i, i < rooms
+UNSEEN_FIRST_SEED = 100
+UNSEEN_ROOMS = 10
+
+
+def unseen_rooms(folder: str | Path, n: int = UNSEEN_ROOMS, first_seed: int = UNSEEN_FIRST_SEED,
+                 scans: bool = True) -> list[RoomSpec]:
+    """`n` rooms no training corpus used (`make-room` seeds `first_seed`…, the kinds in turn) and, with `scans`,
+    each one's scan-like shell (`make-room --scan`): built into `folder` where missing, then listed."""
+    from scenemotion.datasets.rooms import ROOM_KINDS, make_room
+    from scenemotion.datasets.scan import scan_room
+
+    if n < 1:
+        raise InputFileError(folder, f"unseen rooms: asked for {n}", "pass --rooms unseen or unseen:N with N >= 1")
+    folder = Path(folder)
+    out = []
+    for i in range(n):
+        kind, seed = ROOM_KINDS[i % len(ROOM_KINDS)], first_seed + i
+        mesh = folder / f"{kind}_{seed}.ply"
+        if not mesh.is_file():
+            make_room(kind, seed, folder)
+        out.append(RoomSpec(mesh.stem, str(mesh), _furniture_beside(mesh), None, "unseen"))
+        if scans:
+            scan = folder / f"{kind}_{seed}_scan.ply"
+            if not scan.is_file():
+                scan_room(mesh, folder, seed)
+            out.append(RoomSpec(scan.stem, str(scan), _furniture_beside(scan), None, "unseen"))
+    return out
+
+
+def resolve_rooms(rooms: str, corpus: str | Path = "corpus", build_dir: str | Path | None = None) -> list[RoomSpec]:
+    """`rooms="test"`: the corpus' test split; "unseen" or "unseen:N": N (default 10) `make-room` rooms that no
+    training corpus used and their scans, built into `build_dir`; anything else: a folder of scene meshes."""
+    if rooms == "test":
+        return corpus_rooms(corpus)
+    if rooms == "unseen" or rooms.startswith("unseen:"):
+        count = rooms.partition(":")[2]
+        if count and not count.isdigit():
+            raise InputFileError(rooms, "is not unseen:N", "pass --rooms unseen or e.g. --rooms unseen:20")
+        if build_dir is None:
+            raise InputFileError(rooms, "unseen rooms need a folder to be built into", "pass build_dir")
+        return unseen_rooms(build_dir, int(count) if count else UNSEEN_ROOMS)
+    return folder_rooms(rooms)
 
 
 @dataclass

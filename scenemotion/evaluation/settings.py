@@ -14,8 +14,9 @@ from dataclasses import dataclass
 from scenemotion.config import MotionOptimConfig, PopulateConfig, _Config
 from scenemotion.errors import ConfigError
 
-#: the tables `evaluate_room` can measure: Table 1, Table 2, Table 3 with the supplement's physical table
-TABLES: tuple[str, ...] = ("anchors", "paths", "motion")
+#: the tables `evaluate_room` can measure: Table 1, Table 2, Table 3 with the supplement's physical table, and
+#: plausibility (whole populate sequences: reachability, furniture, support, floating, gait)
+TABLES: tuple[str, ...] = ("anchors", "paths", "motion", "plausibility")
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,8 @@ class EvalSettings(_Config):
     motions_per_pair: int = 10  #: Table 3: motions per anchor pair (paper: 10)
     opt_pairs: int = 2  #: Table 3: the first N pairs of a room are also optimised (w/ OPT columns)
     apd_frames: int = 60  #: Table 3: each motion is resampled to this many frames for APD
+    plausibility_actions: tuple[str, ...] = ("sit", "lie", "stand")  #: plausibility: the sequence populated ...
+    plausibility_seeds: int = 5  #: ... once per seed (seed, seed + 1, ...), one sample each
     seed: int = 0
     pipeline: PopulateConfig = PopulateConfig()  #: the stages, variants and checkpoints evaluated
 
@@ -41,7 +44,7 @@ class EvalSettings(_Config):
         if unknown or not self.tables:
             raise ConfigError(f"EvalSettings.tables={self.tables!r}: choose among {', '.join(TABLES)}")
         for name in ("anchors_per_action", "kmeans_k", "kmeans_restarts", "path_pairs", "paths_per_pair",
-                     "motion_pairs", "apd_frames"):
+                     "motion_pairs", "apd_frames", "plausibility_seeds"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"EvalSettings.{name}={getattr(self, name)!r}: must be >= 1")
         if self.motions_per_pair < 2:
@@ -55,7 +58,7 @@ class EvalSettings(_Config):
     def quick(cls, **changes: object) -> "EvalSettings":
         """A smoke run (CI): a few samples per table and 10 optimiser iterations; the numbers are not firm."""
         base = cls(anchors_per_action=6, kmeans_k=4, kmeans_restarts=2, path_pairs=1, paths_per_pair=4,
-                   motion_pairs=2, motions_per_pair=2, opt_pairs=1, apd_frames=20,
+                   motion_pairs=2, motions_per_pair=2, opt_pairs=1, apd_frames=20, plausibility_seeds=1,
                    pipeline=PopulateConfig(optim=MotionOptimConfig(iterations=10)))
         return dataclasses.replace(base, **changes)
 

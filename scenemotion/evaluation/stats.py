@@ -84,7 +84,7 @@ class PhysicalSums:
         self.frames += len(sdf)
         self.motions += 1
         if regions is not None:
-            self.outside_room += float(outside_room_per_frame(regions).sum())
+            self.outside_room += float(outside_room_per_frame(regions, sdf).sum())
         self.non_collision += float(non_collision_per_frame(sdf).sum())
         self.contact += float(contact_per_frame(sdf).sum())
         self.contact_2cm += float(contact_per_frame(sdf, CONTACT_THRESHOLD_M).sum())

@@ -65,18 +65,31 @@ def contact(sdf_values: np.ndarray, threshold: float | None = None, count_inside
     return float(contact_per_frame(sdf_values, threshold, count_inside).mean())
 
 
-def outside_room_per_frame(regions: np.ndarray) -> np.ndarray:
+#: a vertex counts as outside the room only this far past its surface: a sole planted on a scan's noisy
+#: one-sided floor (σ ≈ 5 mm) dips a few millimetres under it in most frames, a hand through a wall does not
+OUTSIDE_TOLERANCE_M = 0.02
+
+
+def outside_room_per_frame(regions: np.ndarray, sdf_values: np.ndarray | None = None,
+                           tolerance_m: float = OUTSIDE_TOLERANCE_M) -> np.ndarray:
     """Per frame `(T,)` in {0, 1}: 1 when any vertex lies outside the room (region code 2 of
-    `geometry.room`: behind a wall, under the floor, beyond the scanned area). `regions (T, V)`."""
+    `geometry.room`: behind a wall, under the floor, beyond the scanned area). `regions (T, V)`; with
+    `sdf_values (T, V)`, only vertices more than `tolerance_m` past a surface (SDF < −tolerance) count: the
+    region is the nearest voxel's, so a sole resting on a one-sided floor can take the voxel below it, while
+    a vertex truly past a surface is inside the scene."""
     r = np.asarray(regions)
     if r.ndim != 2 or r.size == 0:
         raise MetricInputError(f"regions must be (T, V) (frames × body vertices), got shape {r.shape}")
-    return (r == OUTSIDE_REGION).any(axis=1).astype(np.float64)
+    out = r == OUTSIDE_REGION
+    if sdf_values is not None:
+        out &= _sdf_values(sdf_values) < -tolerance_m
+    return out.any(axis=1).astype(np.float64)
 
 
-def outside_room(regions: np.ndarray) -> float:
-    """Share of frames with a body vertex outside the room's free space, beyond its walls or floor."""
-    return float(outside_room_per_frame(regions).mean())
+def outside_room(regions: np.ndarray, sdf_values: np.ndarray | None = None) -> float:
+    """Share of frames with a body vertex outside the room's free space, beyond its walls or floor
+    (`outside_room_per_frame`)."""
+    return float(outside_room_per_frame(regions, sdf_values).mean())
 
 
 def deep_penetration(sdf_values: np.ndarray, depth_m: float = DEEP_PENETRATION_M) -> float:

@@ -184,6 +184,22 @@ def penetration_loss(sdf: Tensor, height_m: Tensor, tolerance_m: Tensor | float 
     return penetration_depth(sdf, height_m, tolerance_m).square().sum(-1).mean(-1)
 
 
+def support_loss(sdf: Tensor, height_m: Tensor, margin_m: float = 0.02, softness_m: float = 0.002) -> Tensor:
+    """`(B,)` mean over frames of the squared gap (m²) beyond `margin_m` between the body and whatever holds it:
+    per frame the soft minimum (temperature `softness_m`) over vertices of their distance above a surface
+    (`sdf` clamped at 0; the floor as a half-space through `height_m`), both `(B, T, K)`.
+
+    A body is on something in every frame (a foot on the floor, buttocks on a seat, a back on a bed): a frame
+    whose nearest vertex is more than a few centimetres from every surface is floating. The soft minimum puts
+    the gradient on the few vertices closest to a surface, so the body is lowered onto it, not stretched; it
+    reads up to `softness_m` × ln(vertices at the minimum) below the true minimum (a flat sole: ~1 cm), hence
+    the small temperature.
+    """
+    gap = torch.minimum(sdf.clamp_min(0.0), height_m.clamp_min(0.0))
+    nearest = -softness_m * torch.logsumexp(-gap / softness_m, dim=-1)
+    return (nearest - margin_m).clamp_min(0.0).square().mean(-1)
+
+
 # ---- motion -----------------------------------------------------------------------------------
 
 def _second_difference(x: Tensor) -> Tensor:

@@ -9,6 +9,7 @@ and the populate report use (`foot_skate_m`, `penetration_stats`), computed with
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -24,11 +25,12 @@ from scenemotion.config import DEFAULT_MOTION_OPTIM, MotionOptimConfig
 from scenemotion.errors import BodyInputError, ConfigError
 from scenemotion.geometry.floor import FloorMaps
 from scenemotion.geometry.sdf_torch import TorchSDF
+from scenemotion.optimize.footplant import plant_feet
 from scenemotion.optimize.losses import GridSampleSDF, GroundHeight, as_ground
 
 #: the loss terms, in the order of `MotionOptimResult.losses_before` (plus "total", the weighted sum)
-TERMS: tuple[str, ...] = ("foot_contact", "foot_skate", "penetration", "smooth", "fidelity", "pose_fidelity",
-                          "anchor")
+TERMS: tuple[str, ...] = ("foot_contact", "foot_skate", "penetration", "support", "smooth", "fidelity",
+                          "pose_fidelity", "anchor")
 #: the body parts that rest on seats, beds and backrests, penetrated up to the config's tolerance
 RESTING_PARTS: tuple[str, ...] = ("buttocks", "back")
 
@@ -124,7 +126,8 @@ class MotionObjective:
     the vertex subset, the stance feet and ground heights of the initial motion, the anchor mask."""
 
     def __init__(self, body: BodyModel, sdf: TorchSDF, ground: Ground, pose0: Tensor, orient0: Tensor,
-                 transl0: Tensor, anchors: Tensor, config: MotionOptimConfig, fps: float) -> None:
+                 transl0: Tensor, anchors: Tensor, config: MotionOptimConfig, fps: float,
+                 stance: Tensor | None = None) -> None:
         if not fps > 0:
             raise ConfigError(f"fps must be > 0, got {fps!r}")
         self.body, self.ground, self.config, self.fps = body, as_ground(ground), config, float(fps)
@@ -137,8 +140,9 @@ class MotionObjective:
         with torch.no_grad():
             centroid, lowest, _, joints0 = self._pose(pose0, orient0, transl0)
             self.acc0 = losses.joint_acceleration(joints0) if joints0.shape[1] >= 3 else None
-            self.stance = losses.detect_stance(centroid, lowest, self.ground(centroid[..., :2]), self.fps,
-                                               config.stance_speed_mps, config.stance_height_m)
+            detected = losses.detect_stance(centroid, lowest, self.ground(centroid[..., :2]), self.fps,
+                                            config.stance_speed_mps, config.stance_height_m)
+            self.stance = detected if stance is None else stance.reshape(detected.shape).to(torch.bool)
 
     def _pose(self, pose: Tensor, orient: Tensor, transl: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Foot centroids `(B, T, 2, 3)`, lowest sole heights `(B, T, 2)`, subset vertices `(B, T, K, 3)`, joints."""
@@ -153,11 +157,12 @@ class MotionObjective:
         """Each unweighted term of `TERMS`, `(B,)`."""
         centroid, lowest, verts, joints = self._pose(pose, orient, transl)
         ground_z = self.ground(centroid[..., :2])
+        sdf, height = self.sdf(verts), verts[..., 2] - self.ground(verts[..., :2])
         return {
             "foot_contact": losses.foot_contact_loss(lowest, ground_z, self.stance),
             "foot_skate": losses.foot_skate_loss(centroid, self.stance, self.fps),
-            "penetration": losses.penetration_loss(self.sdf(verts), verts[..., 2] - self.ground(verts[..., :2]),
-                                                   self.tolerance),
+            "penetration": losses.penetration_loss(sdf, height, self.tolerance),
+            "support": losses.support_loss(sdf, height, self.config.support_margin_m),
             "smooth": losses.smoothness_loss(joints, transl, pose, self.acc0),
             "fidelity": losses.trajectory_fidelity_loss(transl, self.transl0, orient, self.orient0),
             "pose_fidelity": losses.pose_fidelity_loss(pose, self.pose0),
@@ -168,7 +173,7 @@ class MotionObjective:
         """`(B,)` weighted sum of the terms per sequence (summed over sequences, each is optimised as if alone)."""
         c = self.config
         weights = {"foot_contact": c.w_foot_contact, "foot_skate": c.w_foot_skate, "penetration": c.w_penetration,
-                   "smooth": c.w_smooth, "fidelity": c.w_fidelity, "pose_fidelity": c.w_pose_fidelity,
+                   "support": c.w_support, "smooth": c.w_smooth, "fidelity": c.w_fidelity, "pose_fidelity": c.w_pose_fidelity,
                    "anchor": c.w_anchor}
         return sum(weights[k] * terms[k] for k in TERMS)
 
@@ -231,7 +236,7 @@ class ResidualMotion:
 
 def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, global_orient: Any, transl: Any,
                     anchor_frames: Any = (), config: MotionOptimConfig = DEFAULT_MOTION_OPTIM,
-                    fps: float = 30.0) -> MotionOptimResult:
+                    fps: float = 30.0, stance: Any | None = None) -> MotionOptimResult:
     """Optimise a synthesized motion (or B of them at once) against the scene.
 
     `pose (T, D)`, `global_orient (T, 6)`, `transl (T, 3)` (or `(B, T, ...)`), numpy or torch;
@@ -239,12 +244,14 @@ def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, g
     frames `(N,)` (or `(B, N)`) of the interaction anchors, kept exactly (`pin_anchors`) or by the
     anchor term. Adam (`config.lr`) for `config.iterations` steps on smoothed residuals added to the
     input; the iterate with the lowest objective is returned (never worse than the input). No
-    randomness: the same input gives the same output. CPU, in the body's dtype.
+    randomness: the same input gives the same output. CPU, in the body's dtype. `stance (…, T, 2)` bool:
+    the feet the contact and skate terms hold (default: those the input has slow and low).
     """
     t0 = time.perf_counter()
     pose0, orient0, transl0, single = _inputs(body, pose, global_orient, transl)
     mask = anchor_mask(anchor_frames, pose0.shape[0], pose0.shape[1])
-    objective = MotionObjective(body, sdf, ground, pose0, orient0, transl0, mask, config, fps)
+    stance_t = None if stance is None else torch.as_tensor(np.asarray(stance), dtype=torch.bool)
+    objective = MotionObjective(body, sdf, ground, pose0, orient0, transl0, mask, config, fps, stance_t)
     residual = ResidualMotion(pose0, orient0, transl0, mask, config)
     optimiser = torch.optim.Adam(residual.params, lr=config.lr)
     before: dict[str, float] = {}
@@ -289,14 +296,32 @@ class FinalMotion:
 def optimize_sequence(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, global_orient: Any, transl: Any,
                       anchor_frames: Any, fps: float, config: MotionOptimConfig = DEFAULT_MOTION_OPTIM,
                       enabled: bool = True) -> FinalMotion:
-    """`optimize_motion` of one sequence `(T, ...)` as numpy; the input unchanged when not `enabled` or
-    when the config asks for no iterations."""
+    """One sequence `(T, ...)` as numpy: planted feet (`footplant.plant_feet`, `config.plant`), then
+    `optimize_motion` holding the planted feet, then the same footprints once more (the Adam steps move
+    feet by millimetres). The input unchanged when not `enabled`."""
     as_np = lambda x: x.detach().numpy() if isinstance(x, Tensor) else np.asarray(x)  # noqa: E731
-    if not enabled or config.iterations == 0:
+    if not enabled:
         return FinalMotion(as_np(transl), as_np(global_orient), as_np(pose), {}, {})
-    res = optimize_motion(body, sdf, ground, pose, global_orient, transl, anchor_frames, config, fps)
-    return FinalMotion(as_np(res.transl).astype(np.float32), as_np(res.global_orient).astype(np.float32),
-                       as_np(res.pose).astype(np.float32), dict(res.losses_before), dict(res.losses_after))
+    lookup = GridSampleSDF(sdf) if isinstance(sdf, TorchSDF) else sdf
+
+    def clearance(points: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return lookup(torch.as_tensor(points, dtype=body.dtype)).double().numpy()
+
+    planted = plant_feet(body, ground, as_np(pose), as_np(global_orient), as_np(transl), fps, config.plant,
+                         clearance=clearance, anchor_frames=anchor_frames)
+    if config.iterations == 0:
+        return FinalMotion(planted.transl, planted.global_orient, planted.pose, {}, {})
+    stance = planted.stance if planted.targets is not None else None
+    res = optimize_motion(body, sdf, ground, planted.pose, planted.global_orient, planted.transl, anchor_frames, config,
+                          fps, stance)
+    p, o, t = (as_np(x).astype(np.float32) for x in (res.pose, res.global_orient, res.transl))
+    if planted.targets is not None:  # the same footprints, without adding the pelvis bob a second time
+        again = plant_feet(body, ground, p, o, t, fps, config.plant,
+                           targets=dataclasses.replace(planted.targets, bob=np.zeros_like(planted.targets.bob)),
+                           anchor_frames=anchor_frames)
+        p, o, t = again.pose, again.global_orient, again.transl
+    return FinalMotion(t, o, p, dict(res.losses_before), dict(res.losses_after))
 
 
 # ---- metrics ----------------------------------------------------------------------------------

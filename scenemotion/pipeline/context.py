@@ -24,7 +24,7 @@ from scenemotion.geometry.sdf_torch import TorchSDF
 from scenemotion.io.fetch import local_copy
 from scenemotion.pipeline.models import PipelineModels, cached_pipeline_models
 from scenemotion.pipeline.request import RoomJob, SequenceJob
-from scenemotion.pipeline.results import SampleResult
+from scenemotion.pipeline.results import SampleFailure, SampleResult
 from scenemotion.pipeline.store import MemoryStore, StageStore, Store
 from scenemotion.planning.plan import Planner
 
@@ -80,6 +80,8 @@ class StageContext:
     started_at: float | None = None  #: perf_counter when the whole sequence started here (adds "total")
     merge_report: bool = False  #: rebuild `<out>/report.json` after writing this sequence's report
     samples: list[SampleResult] | None = None  #: set by the export stage
+    failures: dict[int, SampleFailure] = field(default_factory=dict)  #: set by the export stage
+    errors: dict[int, BaseException] = field(default_factory=dict)  #: the exceptions of failed samples, here
     report: dict[str, Any] | None = None  #: this sequence's report entry, set by the export stage
 
     @classmethod

@@ -33,7 +33,9 @@ def populate(scene: str | Path, actions: Sequence[str], n_samples: int = 1, seed
     """Fill `scene` (a mesh file) with `n_samples` people doing `actions` in order.
 
     With `out`, writes the output files and records the sequence in `<out>/report.json` — also when a stage
-    fails, as "failed" with the error, before the error is raised again. The same inputs and seed give
+    fails, as "failed" with the error, before the error is raised again. A sample that cannot be made (its
+    anchors out of reach after every retry, say) is reported as failed with its error; the others are made
+    and written ("partial"); only when every sample fails does the call raise. The same inputs and seed give
     byte-identical files. `models`: already loaded networks (else loaded from `config`'s checkpoints);
     `on_stage(stage, k)` is called as each sample's stage starts.
     """
@@ -63,5 +65,5 @@ def populate(scene: str | Path, actions: Sequence[str], n_samples: int = 1, seed
     ctx = runner.contexts[job.sequence_id]
     assert ctx.samples is not None and ctx.report is not None
     return PopulateResult(scene_id=room.scene_id, sequence_id=job.sequence_id, actions=actions, seed=int(seed),
-                          samples=ctx.samples, report=ctx.report, out=Path(out) if out is not None else None,
-                          scene=ctx.scene_)
+                          samples=ctx.samples, report=ctx.report, failures=dict(ctx.failures),
+                          out=Path(out) if out is not None else None, scene=ctx.scene_)

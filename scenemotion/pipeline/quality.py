@@ -8,11 +8,15 @@ from typing import Any
 
 import numpy as np
 
+from scenemotion.anchors.actions import ALLOWED_LABELS
+from scenemotion.anchors.placement import SceneContext
 from scenemotion.anchors.sample import Anchors
 from scenemotion.body.base import BodyModel, posed_body
+from scenemotion.body.parts import limb_vertices
 from scenemotion.completion.inference import CompletedMotion
 from scenemotion.config import PopulateConfig
 from scenemotion.geometry.preprocessed import PreprocessedScene
+from scenemotion.metrics.gait import leg_length_m, motion_gait_stats, steady_walking, summarize_gait
 from scenemotion.metrics.motion import feet_from_vertices, foot_skating, max_frame_jump_m
 from scenemotion.metrics.physical import (
     contact,
@@ -22,6 +26,7 @@ from scenemotion.metrics.physical import (
     outside_room,
     outside_room_per_frame,
 )
+from scenemotion.metrics.support import floating_frames, largest_vertex_move_m, limb_support
 from scenemotion.optimize.motion import FinalMotion, detect_stance, foot_skate_m
 from scenemotion.pipeline.models import PipelineModels
 from scenemotion.pipeline.results import SampleResult
@@ -42,7 +47,7 @@ def frame_measures(scene: PreprocessedScene, vertices: np.ndarray) -> dict[str, 
     regions = scene.sdf.region_at(vertices)
     return {"non_collision": non_collision_per_frame(sdf).astype(np.float32),
             "penetration_m": np.clip(-sdf, 0, None).max(axis=1).astype(np.float32),
-            "outside_room": outside_room_per_frame(regions).astype(bool)}
+            "outside_room": outside_room_per_frame(regions, sdf).astype(bool)}
 
 
 def motion_quality(scene: PreprocessedScene, body: BodyModel, transl: np.ndarray, global_orient: np.ndarray,
@@ -65,15 +70,75 @@ def motion_quality(scene: PreprocessedScene, body: BodyModel, transl: np.ndarray
         "non_collision": round(float(non_collision(sdf)), 5),
         "contact": round(float(contact(sdf)), 5),
         "contact_2cm": round(float(contact(sdf, threshold=0.02)), 5),
+        "floating_frames": round(floating_frames(sdf), 5),
+        "max_vertex_move_m": round(largest_vertex_move_m(vertices), 5),
         "penetration_mean_m": round(float(np.clip(-sdf, 0, None).mean()), 6),
         "penetration_max_m": round(float(np.clip(-sdf, 0, None).max()), 5),
         "deep_penetration": round(deep_penetration(sdf), 5),
-        "outside_room": round(outside_room(scene.sdf.region_at(vertices)), 5),
+        "outside_room": round(outside_room(scene.sdf.region_at(vertices), sdf), 5),
         "foot_skate_mps": round(float(skate), 5),
         "foot_slide_low_mps": round(float(slide), 5),
         "max_frame_jump_m": round(float(max_frame_jump_m(transl)), 5),
         "anchor_error_max_m": round(float(anchor_err.max()) if len(anchor_err) else 0.0, 6),
     }
+
+
+#: the gait statistics a report keeps per sample (`metrics.gait`, over its steady walking)
+REPORT_GAIT = ("seconds", "speed_mps", "cadence_spm", "step_length_legs", "stance_ratio", "mid_stance_speed_mps",
+               "swing_height_m", "alternation", "stride_time_cv", "pelvis_bob_m")
+
+
+def walking_gait(pre: PreprocessedScene, body: BodyModel, joints: np.ndarray, frame_actions: np.ndarray,
+                 fps: float) -> dict[str, float | None]:
+    """The gait statistics (`REPORT_GAIT`, medians over walking runs; None where a run is too short to tell)
+    of the steady walking of a motion (`metrics.gait.steady_walking`)."""
+    floor_z = float(pre.floor.floor_z)
+    rest = body.rest_joints.detach().cpu().numpy()
+    labels = steady_walking(joints, frame_actions, body.joint_names, fps, floor_z, float(body.rest_transl[2]))
+    summary = summarize_gait(motion_gait_stats(joints, labels, body.joint_names, fps, floor_z,
+                                               leg_length_m(body.joint_names, rest)))
+    return {k: (round(float(summary[k]), 5) if np.isfinite(summary[k]) else None) for k in REPORT_GAIT}
+
+
+def resting_ends(body: BodyModel, action: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The limb ends that rest on something in a pose of `action` (`metrics.support.limb_support`), each with
+    the body vertices it may rest on instead of the scene."""
+    limbs = limb_vertices(body.skin_weights.detach().cpu().numpy(), body.joint_names, body.parents, body.part_bones)
+    everything = np.arange(body.num_vertices)
+    none = np.zeros(0, np.int64)
+    feet = {"left_foot": (limbs["left_foot"], limbs["right_leg"]), "right_foot": (limbs["right_foot"], limbs["left_leg"])}
+    if action == "lie":
+        trunk = np.union1d(body.parts["back"].cpu().numpy(), body.parts["buttocks"].cpu().numpy())
+        return {**feet, "left_hand": (limbs["left_hand"], np.setdiff1d(everything, limbs["left_arm"])),
+                "right_hand": (limbs["right_hand"], np.setdiff1d(everything, limbs["right_arm"])),
+                "head": (limbs["head"], np.union1d(limbs["left_arm"], limbs["right_arm"])), "trunk": (trunk, none)}
+    if action == "sit":
+        return {**feet, "buttocks": (body.parts["buttocks"].cpu().numpy(), none)}
+    return {"left_foot": (limbs["left_foot"], none), "right_foot": (limbs["right_foot"], none)}
+
+
+def anchor_measures(pre: PreprocessedScene, body: BodyModel, anchors: Anchors, vertices: np.ndarray,
+                    anchor_frames: np.ndarray) -> list[dict[str, Any]]:
+    """Per interaction anchor of a sample: its action, the support of the body at its frame
+    (`metrics.support.limb_support`) and, when the scene has semantics, the label of the surface under
+    its contact point and whether the action may rest on it (`anchors.actions.ALLOWED_LABELS`)."""
+    labels = SceneContext(pre).surface_label_map
+    out = []
+    for i, (action, frame) in enumerate(zip(anchors.actions, anchor_frames)):
+        v = vertices[int(frame)]
+        support = limb_support(v, pre.sdf.query(v), resting_ends(body, action))
+        entry: dict[str, Any] = {"action": action, "frame": int(frame),
+                                 **{k: (round(x, 5) if isinstance(x, float) else x) for k, x in support.items()}}
+        label = None
+        if labels is not None:
+            ij = np.clip(pre.floor.cell_of(np.asarray(anchors.contact_xy[0, i], np.float64)), 0,
+                         np.array(labels.shape) - 1)
+            lid = int(labels[ij[0], ij[1]])
+            label = pre.label_names.get(lid, pre.label_names.get(str(lid))) if lid >= 0 else None
+        entry["support_label"] = label
+        entry["semantic_ok"] = None if label is None else bool(label in ALLOWED_LABELS.get(action, ()))
+        out.append(entry)
+    return out
 
 
 def finish_sample(pre: PreprocessedScene, k: int, seed: int, anchors: Anchors, paths: list[PlannedPath],
@@ -91,12 +156,17 @@ def finish_sample(pre: PreprocessedScene, k: int, seed: int, anchors: Anchors, p
     metrics = motion_quality(pre, models.body, final.transl, final.global_orient, final.pose, vertices,
                              completed.anchor_frames, anchors.transl[0], completed.fps, stance)
     if config.optimize and final.losses_before:
-        metrics["before_optimisation"] = motion_quality(
-            pre, models.body, completed.transl, completed.global_orient, completed.pose,
-            posed_body(models.body, completed.pose, completed.global_orient, completed.transl)[1],
-            completed.anchor_frames, anchors.transl[0], completed.fps, stance)
+        joints0, vertices0 = posed_body(models.body, completed.pose, completed.global_orient, completed.transl)
+        before = motion_quality(pre, models.body, completed.transl, completed.global_orient, completed.pose,
+                                vertices0, completed.anchor_frames, anchors.transl[0], completed.fps, stance)
+        before["stance_skate_mps"] = walking_gait(pre, models.body, joints0, completed.frame_actions,
+                                                  completed.fps)["mid_stance_speed_mps"]
+        metrics["before_optimisation"] = before
     metrics.update(frames=completed.n_frames, duration_s=round(completed.n_frames / completed.fps, 3),
                    pieces=completed.pieces, path_length_m=round(float(sum(p.length_m for p in paths)), 4))
+    metrics["gait"] = walking_gait(pre, models.body, joints, completed.frame_actions, completed.fps)
+    metrics["stance_skate_mps"] = metrics["gait"]["mid_stance_speed_mps"]
+    metrics["anchors"] = anchor_measures(pre, models.body, anchors, vertices, completed.anchor_frames)
     per_frame = frame_measures(pre, vertices)
     timings = {**stage_s, "body": round(t1 - t0, 4), "metrics": round(time.perf_counter() - t1, 4)}
     return SampleResult(index=k, seed=seed, anchors=anchors, paths=paths, completed=completed, final=final,

@@ -36,17 +36,22 @@ def sequence_base(job: SequenceJob) -> dict[str, Any]:
 
 
 def ok_entry(job: SequenceJob, digests: dict[str, Any], timings: dict[str, float], cache_hit: bool,
-             samples: Sequence[SampleResult]) -> dict[str, Any]:
-    """This sequence's entry of report.json when every stage ran: digests, timings, stage keys and every
-    sample's metrics, timings and folder (relative to `out`)."""
+             samples: Sequence[SampleResult], failed: dict[int, tuple[int, Any]] | None = None) -> dict[str, Any]:
+    """This sequence's entry of report.json when its stages ran: digests, timings, stage keys, every made
+    sample's metrics, timings and folder (relative to `out`), and the samples that failed with their
+    seed, stage and error (`failed`: sample → (seed, SampleFailure)). Status "ok", or "partial" when
+    some samples failed."""
     out = Path(str(job.out)) if job.out is not None else None
-    return {**sequence_base(job), "status": "ok", "error": None, "digests": digests,
+    failed = failed or {}
+    return {**sequence_base(job), "status": "partial" if failed else "ok", "error": None, "digests": digests,
             "timings_s": {k: round(v, 4) for k, v in timings.items()},
             "preprocess_cache_hit": cache_hit,
             "samples": [{"sample": r.index, "seed": r.seed, "digests": digests, "metrics": r.metrics,
                          "timings_s": r.timings_s,
                          "folder": str(r.folder.relative_to(out)) if (r.folder and out) else None}
                         for r in samples],
+            "failed_samples": [{"sample": k, "seed": seed, "stage": f.stage, "error": f.error}
+                               for k, (seed, f) in sorted(failed.items())],
             "stage_keys": dict(job.keys)}
 
 
@@ -90,7 +95,8 @@ def read_sequence_report(job: SequenceJob) -> dict[str, Any] | None:
 
 def merge_reports(out: Path) -> dict[str, Any]:
     """Rebuild `<out>/report.json` from every `<scene>/<sequence>/report.json` under `out` (sorted, so the
-    merge is deterministic and any worker may run it): a scene is "failed" when any of its sequences failed."""
+    merge is deterministic and any worker may run it): a scene is "failed" when any of its sequences failed,
+    "partial" when some of its samples did."""
     out = Path(out)
     scenes: dict[str, dict[str, Any]] = {}
     for path in sorted(out.glob("*/*/report.json")):
@@ -106,11 +112,13 @@ def merge_reports(out: Path) -> dict[str, Any]:
         if rep.get("region") is not None:
             sc["region"] = rep["region"]
         sc["samples"].extend({"sequence_id": rep["sequence_id"], **s} for s in rep.get("samples", []))
-        if rep.get("status") != "ok":
+        if rep.get("status") == "partial" and sc["status"] == "ok":
+            sc["status"] = "partial"
+        if rep.get("status") not in ("ok", "partial"):
             sc["status"] = "failed"
             sc["error"] = sc["error"] or rep.get("error")
     doc = {"format": REPORT_FORMAT, "scenes": scenes,
-           "summary": {"scenes": len(scenes), "failed": sum(s["status"] != "ok" for s in scenes.values()),
+           "summary": {"scenes": len(scenes), "failed": sum(s["status"] == "failed" for s in scenes.values()),
                        "samples": sum(len(s["samples"]) for s in scenes.values())}}
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "report.json", doc)

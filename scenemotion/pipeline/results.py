@@ -17,6 +17,14 @@ from scenemotion.planning.plan import PlannedPath
 
 
 @dataclass(frozen=True)
+class SampleFailure:
+    """A sample that a stage could not make (its later stages skip it; the others go on)."""
+
+    stage: str
+    error: str  #: "ErrorType: message"
+
+
+@dataclass(frozen=True)
 class SampleResult:
     """One populated sample: the stage results, the final motion and its numbers."""
 
@@ -42,7 +50,8 @@ class PopulateResult:
     sequence_id: str
     actions: tuple[str, ...]
     seed: int
-    samples: list[SampleResult]
+    samples: list[SampleResult]  #: the samples that were made (failed ones are in `failures`)
     report: dict[str, Any]
+    failures: dict[int, SampleFailure] = field(default_factory=dict)
     out: Path | None = None
     scene: PreprocessedScene | None = field(default=None, repr=False)

@@ -15,36 +15,66 @@ from typing import Any, Callable
 
 from scenemotion.anchors.actions import check_actions
 from scenemotion.anchors.sample import sample_anchors
+from scenemotion.anchors.targets import resolve_targets
 from scenemotion.completion.inference import anchor_states, complete_sequence
+from scenemotion.errors import NoPlacementError, SampleFailuresError, ScenemotionError, UnreachableError
 from scenemotion.geometry.cache import MANIFEST, SceneCache
 from scenemotion.geometry.preprocess import preprocess_scene
-from scenemotion.ids import STAGES, sample_seed, stage_seed
+from scenemotion.ids import STAGES, derive_seed, sample_seed, stage_seed
 from scenemotion.optimize.motion import optimize_sequence
 from scenemotion.pipeline.context import StageContext, scene_file
 from scenemotion.pipeline.outputs import write_outputs
 from scenemotion.pipeline.quality import finish_sample
 from scenemotion.pipeline.report import ok_entry, read_sequence_report, report_path, write_sequence_report
 from scenemotion.pipeline.request import SequenceJob
+from scenemotion.pipeline.results import SampleFailure
 from scenemotion.pipeline.store import StageStore
 from scenemotion.threads import single_thread
 
 StageRef = dict[str, Any]
+#: draws of a sample's anchors before it counts as failed (a refined anchor can move out of reach)
+ANCHOR_TRIES = 5
 
 
 def _ref(ctx: StageContext, stage: str, uri: str, seconds: list[float] | float) -> StageRef:
     return {"stage": stage, "key": ctx.job.keys[stage], "uri": uri, "seconds": seconds}
 
 
-def _per_sample(ctx: StageContext, stage: str, fn: Callable[[int, int], Any]) -> tuple[list[Any], list[float]]:
-    """fn(k, sample seed) for every sample on one torch thread; (results, seconds per sample)."""
+def _per_sample(ctx: StageContext, stage: str, fn: Callable[[int, int], Any],
+                upstream: list[Any] | None = None) -> tuple[list[Any], list[float]]:
+    """fn(k, sample seed) for every sample on one torch thread; (results, seconds per sample).
+
+    A sample whose `upstream` result is a `SampleFailure` is passed on as it is; a sample that raises a
+    ScenemotionError becomes one (its exception kept in `ctx.errors`), and the other samples go on. When
+    every sample has failed, the sequence fails: with the exception itself when there is one sample or
+    all failed alike here, else with a SampleFailuresError listing each sample's error."""
     out, seconds = [], []
     with single_thread():
         for k in range(ctx.job.samples):
+            if upstream is not None and isinstance(upstream[k], SampleFailure):
+                out.append(upstream[k])
+                seconds.append(0.0)
+                continue
             ctx.started(stage, k)
             t = time.perf_counter()
-            out.append(fn(k, sample_seed(ctx.job.seed, k)))
+            try:
+                out.append(fn(k, sample_seed(ctx.job.seed, k)))
+            except ScenemotionError as exc:
+                out.append(SampleFailure(stage, f"{type(exc).__name__}: {exc}"))
+                ctx.errors[k] = exc
             seconds.append(round(time.perf_counter() - t, 4))
+    if out and all(isinstance(r, SampleFailure) for r in out):
+        raise_all_failed(ctx, out)
     return out, seconds
+
+
+def raise_all_failed(ctx: StageContext, failures: list[SampleFailure]) -> None:
+    """Raise for a sequence none of whose samples could be made (see `_per_sample`)."""
+    live = [ctx.errors[k] for k in range(len(failures)) if k in ctx.errors]
+    if live and (len(live) == 1 or len({f.error for f in failures}) == 1):
+        raise live[0]
+    raise SampleFailuresError(f"{ctx.job.scene}: {', '.join(ctx.job.actions)}",
+                              {k: f"{f.stage}: {f.error}" for k, f in enumerate(failures)})
 
 
 def _save(ctx: StageContext, stage: str, result: Any, seconds: list[float]) -> StageRef:
@@ -64,12 +94,37 @@ def preprocess(ctx: StageContext) -> StageRef:
 
 
 def anchors(ctx: StageContext) -> StageRef:
-    """Stage 1: one set of interaction anchors per sample."""
+    """Stage 1: one set of interaction anchors per sample, every anchor reachable from the walkable region
+    the sequence uses (the largest); a sample whose refined anchors moved out of reach, or whose drawn pose
+    fits no candidate place (`NoPlacementError.pose_dependent`), is drawn again with a seed derived from its
+    own, up to ANCHOR_TRIES times."""
     job, pre, models = ctx.job, ctx.scene, ctx.models
-    actions = check_actions(job.actions, models.anchors.pose.actions)
-    result, seconds = _per_sample(ctx, "anchors", lambda k, s: sample_anchors(
-        pre, actions, 1, stage_seed(s, "anchors"), job.config.anchors, models=models.anchors, body=models.body,
-        scene_name=job.scene))
+    check_actions(job.actions, models.anchors.pose.actions)
+    actions, targets = resolve_targets(pre, job.actions, scene_file(job.room))
+    approaches = ctx.planner.approaches
+    region = approaches.largest_component()
+
+    def one(k: int, s: int) -> Any:
+        base = stage_seed(s, "anchors")
+        problem = ""
+        for attempt in range(ANCHOR_TRIES):
+            seed = base if attempt == 0 else derive_seed(base, "retry", attempt)
+            try:
+                drawn = sample_anchors(pre, actions, 1, seed, job.config.anchors, models=models.anchors,
+                                       body=models.body, scene_name=job.scene,
+                                       reachable=lambda xy: approaches.reachable(xy, region), targets=targets)
+            except NoPlacementError as exc:
+                if not exc.pose_dependent or attempt == ANCHOR_TRIES - 1:
+                    raise
+                continue
+            out_of_reach = [a for a, xy in zip(drawn.actions, drawn.transl[0, :, :2])
+                            if approaches.find(xy, None, region) is None]
+            if not out_of_reach:
+                return drawn
+            problem = f"the {' and '.join(out_of_reach)} anchor moved out of reach in {ANCHOR_TRIES} draws"
+        raise UnreachableError(job.scene_id, ", ".join(actions), problem)
+
+    result, seconds = _per_sample(ctx, "anchors", one)
     return _save(ctx, "anchors", result, seconds)
 
 
@@ -78,7 +133,7 @@ def planning(ctx: StageContext) -> StageRef:
     anchors_, _ = ctx.result("anchors")
     planner, method = ctx.planner, ctx.job.config.plan_method
     result, seconds = _per_sample(ctx, "planning", lambda k, s: planner.plan_through(
-        anchors_[k].transl[0, :, :2], anchors_[k].yaw[0], stage_seed(s, "planning"), method))
+        anchors_[k].transl[0, :, :2], anchors_[k].yaw[0], stage_seed(s, "planning"), method), anchors_)
     return _save(ctx, "planning", result, seconds)
 
 
@@ -93,7 +148,7 @@ def completion(ctx: StageContext) -> StageRef:
         return complete_sequence(pre, states, paths[k], models.completion, models.anchors.pose, models.body,
                                  config.completion, stage_seed(s, "completion"), config.completion_method, surface)
 
-    result, seconds = _per_sample(ctx, "completion", one)
+    result, seconds = _per_sample(ctx, "completion", one, paths)
     return _save(ctx, "completion", result, seconds)
 
 
@@ -103,7 +158,7 @@ def optimisation(ctx: StageContext) -> StageRef:
     pre, body, config, sdf = ctx.scene, ctx.models.body, ctx.job.config, ctx.sdf
     result, seconds = _per_sample(ctx, "optimisation", lambda k, s: optimize_sequence(
         body, sdf, pre.floor, motions[k].pose, motions[k].global_orient, motions[k].transl, motions[k].anchor_frames,
-        motions[k].fps, config.optim, enabled=config.optimize))
+        motions[k].fps, config.optim, enabled=config.optimize), motions)
     return _save(ctx, "optimisation", result, seconds)
 
 
@@ -113,9 +168,12 @@ def export(ctx: StageContext) -> StageRef:
     job, t = ctx.job, time.perf_counter()
     pre, models = ctx.scene, ctx.models
     results = {s: ctx.result(s) for s in ("anchors", "planning", "completion", "optimisation")}
+    failures = {k: f for k, f in enumerate(results["optimisation"][0]) if isinstance(f, SampleFailure)}
     with single_thread():
         samples = []
         for k in range(job.samples):
+            if k in failures:
+                continue
             ctx.started("export", k)
             samples.append(finish_sample(pre, k, sample_seed(job.seed, k), results["anchors"][0][k],
                                          results["planning"][0][k], results["completion"][0][k],
@@ -129,9 +187,10 @@ def export(ctx: StageContext) -> StageRef:
     if ctx.started_at is not None:
         ctx.timings["total"] = time.perf_counter() - ctx.started_at
     digests = {"scene_sha256": pre.scene_digest, "config": job.config.digest(), "checkpoints": dict(models.digests)}
-    ctx.report = ok_entry(job, digests, ctx.timings, bool(pre.cache_hit), samples)
+    ctx.report = ok_entry(job, digests, ctx.timings, bool(pre.cache_hit), samples,
+                          {k: (sample_seed(job.seed, k), f) for k, f in failures.items()})
     where = str(write_sequence_report(job, ctx.report, merge=ctx.merge_report)) if job.out is not None else "memory"
-    ctx.samples = samples
+    ctx.samples, ctx.failures = samples, failures
     return _ref(ctx, "export", where, round(time.perf_counter() - t, 4))
 
 
@@ -157,8 +216,9 @@ def result_exists(stage: str, job: SequenceJob) -> bool:
         if doc is None:
             return False
         folders = [Path(str(job.out)) / s["folder"] for s in doc.get("samples", []) if s.get("folder")]
-        return (doc.get("status") == "ok" and doc.get("stage_keys", {}).get("export") == job.keys["export"]
-                and len(folders) == job.samples and all(f.is_dir() for f in folders))
+        made = job.samples - len(doc.get("failed_samples", []))
+        return (doc.get("status") in ("ok", "partial") and doc.get("stage_keys", {}).get("export") == job.keys["export"]
+                and len(folders) == made and all(f.is_dir() for f in folders))
     return StageStore(room.store).exists(stage, job.keys[stage])
 
 

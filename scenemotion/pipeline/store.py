@@ -27,10 +27,12 @@ from scenemotion.anchors.sample import Anchors
 from scenemotion.completion.inference import CompletedMotion
 from scenemotion.errors import CacheCorruptError
 from scenemotion.optimize.motion import FinalMotion
+from scenemotion.pipeline.results import SampleFailure
 from scenemotion.planning.plan import PlannedPath
 
 FORMAT = "scenemotion.stage-result/1"
-_CLASSES: dict[str, type] = {c.__name__: c for c in (Anchors, PlannedPath, CompletedMotion, FinalMotion)}
+_CLASSES: dict[str, type] = {c.__name__: c for c in (Anchors, PlannedPath, CompletedMotion, FinalMotion,
+                                                     SampleFailure)}
 _EPOCH = (1980, 1, 1, 0, 0, 0)
 
 

@@ -24,6 +24,7 @@ from scenemotion.errors import ConfigError, UnreachableError
 from scenemotion.geometry.floor import FloorMaps
 from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.ids import derive_seed
+from scenemotion.planning.approach import Approaches, walkable_components
 from scenemotion.planning.astar import GridSearch
 from scenemotion.planning.mapper import NeuralMapper, load_mapper
 from scenemotion.planning.smoothing import resample, smooth_on_walkable
@@ -91,11 +92,6 @@ def region_mask(floor: FloorMaps, regions: Sequence[Region], margin_m: float) ->
     return mask
 
 
-def facing_vector(yaw: float) -> np.ndarray:
-    """World-plane direction (2,) the body faces at anchor yaw `yaw` (front −Y rotated about +z)."""
-    return np.array([np.sin(yaw), -np.cos(yaw)])
-
-
 def path_yaw(xy: np.ndarray) -> np.ndarray:
     """Anchor-convention yaw (P,) whose body front points along the polyline's direction."""
     if len(xy) < 2:
@@ -113,7 +109,8 @@ class Planner:
         self.avoid_mask = region_mask(self.floor, list(avoid), config.avoid_margin_m)
         self.walkable = self.floor.walkable & ~self.avoid_mask
         self.search = GridSearch(self.walkable, corner_cutting=config.corner_cutting)
-        self.labels, _ = ndimage.label(self.walkable, structure=np.ones((3, 3)))
+        self.approaches = Approaches(scene, self.walkable, config, self.avoid_mask)
+        self.labels = self.approaches.labels  # regions as A* connects them
         self._mapper = mapper
         self._ctx: torch.Tensor | None = None
         self._pre: torch.Tensor | None = None
@@ -180,35 +177,30 @@ class Planner:
     # --- anchors -> cells ---------------------------------------------------------------------
     def snap(self, xy: np.ndarray, yaw: float | None, component: int | None, name: str,
              start: str, goal: str) -> tuple[np.ndarray, bool]:
-        """Walkable cell (2,) for an anchor and whether it was off the grid.
+        """Walkable cell (2,) for an anchor and whether it was off the grid (`approach.Approaches.find`):
+        the nearest cell within `snap_max_m` whose connector a body can take, in front of the body first,
+        in `component` when given."""
+        found = self.approaches.find(xy, yaw, component)
+        if found is None and component is not None:
+            other = self.approaches.find(xy, yaw, None)
+            if other is not None:
+                raise UnreachableError(start, goal, "they lie in separate walkable regions")
+        if found is None:
+            raise UnreachableError(start, goal, f"the {name} has no walkable cell within {self.config.snap_max_m:g} m "
+                                                "from which a body can reach it (walls or furniture in the way)")
+        return found
 
-        Off-grid anchors take the nearest walkable cell within `snap_max_m` on the side the body faces
-        (within ±60° of its front, else ±90°) when `yaw` is given, preferring `component` when given.
-        """
-        ij = self.floor.cell_of(xy)
-        nx, ny = self.walkable.shape
-        if 0 <= ij[0] < nx and 0 <= ij[1] < ny and self.walkable[ij[0], ij[1]] and \
-                (component is None or self.labels[ij[0], ij[1]] == component):
-            return ij, False
-        r = int(np.ceil(self.config.snap_max_m / self.floor.cell_m))
-        i0, i1 = max(0, ij[0] - r), min(nx, ij[0] + r + 1)
-        j0, j1 = max(0, ij[1] - r), min(ny, ij[1] + r + 1)
-        cand = np.argwhere(self.walkable[i0:i1, j0:j1]) + np.array([i0, j0])
-        if len(cand):
-            offset = self.floor.center_of(cand) - xy
-            dist = np.linalg.norm(offset, axis=1)
-            keep = dist <= self.config.snap_max_m
-            cand, offset, dist = cand[keep], offset[keep], dist[keep]
-        if not len(cand):
-            raise UnreachableError(start, goal, f"the {name} has no walkable cell within "
-                                                f"{self.config.snap_max_m:g} m")
-        score = dist.copy()
-        if yaw is not None:  # prefer cells within ±60° of the body's front, then the front half-plane
-            cos = offset @ facing_vector(yaw) / np.maximum(dist, 1e-9)
-            score += 100.0 * (cos < 0.5) + 100.0 * (cos <= 0)
-        if component is not None:
-            score += 1000.0 * (self.labels[cand[:, 0], cand[:, 1]] != component)
-        return cand[np.argmin(score)], True
+    def shared_component(self, s_xy: np.ndarray, s_yaw: float | None, g_xy: np.ndarray,
+                         g_yaw: float | None) -> int | None:
+        """The largest walkable region from which a body reaches both ends (None when there is none: the
+        snaps then say which end is cut off). An anchor between two regions (a bed with a floor on both
+        sides, one walled off) is left on the side from which the next anchor can be reached."""
+        near_goal = set(self.approaches.components_near(g_xy))
+        for comp in self.approaches.components_near(s_xy):
+            if comp in near_goal and self.approaches.find(s_xy, s_yaw, comp) is not None \
+                    and self.approaches.find(g_xy, g_yaw, comp) is not None:
+                return comp
+        return None
 
     # --- one query ------------------------------------------------------------------------------
     def plan(self, start: Sequence[float], goal: Sequence[float], n_paths: int = 1, seed: int = 0,
@@ -220,7 +212,8 @@ class Planner:
             raise ConfigError(f"n_paths={n_paths}: must be >= 1")
         s_xy, g_xy = np.asarray(start, float)[:2], np.asarray(goal, float)[:2]
         s_name, g_name = _fmt(s_xy), _fmt(g_xy)
-        s_cell, s_off = self.snap(s_xy, start_yaw, None, "start", s_name, g_name)
+        s_cell, s_off = self.snap(s_xy, start_yaw, self.shared_component(s_xy, start_yaw, g_xy, goal_yaw),
+                                  "start", s_name, g_name)
         comp = int(self.labels[s_cell[0], s_cell[1]])
         g_cell, g_off = self.snap(g_xy, goal_yaw, comp, "goal", s_name, g_name)
         if self.labels[g_cell[0], g_cell[1]] != comp:
@@ -244,7 +237,7 @@ class Planner:
                 for i in range(len(points_xy) - 1)]
 
     def _connected_without_avoid(self, a: np.ndarray, b: np.ndarray) -> bool:
-        labels, _ = ndimage.label(self.floor.walkable, structure=np.ones((3, 3)))
+        labels = walkable_components(self.floor.walkable, self.config.corner_cutting)
         return labels[a[0], a[1]] == labels[b[0], b[1]] != 0
 
     def _polyline(self, cells: np.ndarray, cost: float, s_xy: np.ndarray, g_xy: np.ndarray, s_off: bool, g_off: bool,

@@ -24,7 +24,6 @@ from scenemotion.body.pose_code import decode, encode, rotmat_to_6d, sixd_to_rot
 from scenemotion.config import DEFAULT_PREPROCESS, CorpusConfig
 from scenemotion.datasets.corpus.episodes import LABELS, RoomEpisodes
 from scenemotion.datasets.corpus.placement import Poser
-from scenemotion.datasets.layout import load_furniture
 from scenemotion.datasets.mocap import UNLABELLED, load_cmu_clips
 from scenemotion.datasets.rooms import make_room
 from scenemotion.digest import sha256_file, sha256_json
@@ -32,6 +31,7 @@ from scenemotion.errors import ConfigError
 from scenemotion.geometry.preprocess import preprocess_scene
 from scenemotion.io.atomic import write_json_atomic
 from scenemotion.io.corpus import FORMAT, MANIFEST, FrameTable, write_room
+from scenemotion.io.layout import load_furniture
 
 ProgressCallback = Callable[[str, int, int], None]
 #: room kinds that have something to lie on (a bed or a sofa), so a test room covers every action

@@ -1,19 +1,21 @@
 """Episodes of a person in a room: walk to a spot, sit / lie / squat / stand there, get up, walk on.
 
 One episode is a continuous motion at `fps` with a label per frame: the actions `walk`, `stand`,
-`sit`, `lie`, `squat` and the transitions `stand_to_sit`, `sit_to_stand`, `stand_to_lie`,
-`lie_to_sit`, `stand_to_squat`, `squat_to_stand`. Interactions happen at the room's furniture (from
-its `<room>.furniture.json`): seats (chairs, sofas, bed edges), beds and sofas to lie on, and free
-floor. Every choice comes from the episode's generator.
+`sit`, `lie`, `squat` and the transitions `stand_to_sit`, `sit_to_stand`, `sit_to_lie`, `lie_to_sit`,
+`stand_to_squat`, `squat_to_stand` (`stand_to_lie` is kept as a label for other data; the corpus lies
+down from sitting on the edge, see `bedside`). Interactions happen at the room's furniture (from its
+`<room>.furniture.json`): seats (chairs, sofas, bed edges), beds and sofas to lie on, and free floor.
+Every choice comes from the episode's generator.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from scenemotion.datasets.corpus.bedside import feet_on_floor, lie_down, settled_blend
 from scenemotion.datasets.corpus.gait import RigGeometry, walk
 from scenemotion.datasets.corpus.kinematics import heading_yaw, slerp_rotations, smoothstep, yaw_matrix
 from scenemotion.datasets.corpus.paths import NoPathError, corpus_path, nearest_walkable, walkable_components
@@ -26,13 +28,14 @@ from scenemotion.datasets.corpus.poses import (
     squat_pose,
     stand_pose,
 )
-from scenemotion.datasets.layout import FurnitureItem, FurnitureLayout
 from scenemotion.geometry.preprocessed import PreprocessedScene
+from scenemotion.io.layout import FurnitureItem, FurnitureLayout
 
 log = logging.getLogger(__name__)
 
 ACTIONS = ("walk", "stand", "sit", "lie", "squat")
-TRANSITIONS = ("stand_to_sit", "sit_to_stand", "stand_to_lie", "lie_to_sit", "stand_to_squat", "squat_to_stand")
+TRANSITIONS = ("stand_to_sit", "sit_to_stand", "stand_to_lie", "lie_to_sit", "stand_to_squat", "squat_to_stand",
+               "sit_to_lie")
 LABELS = ACTIONS + TRANSITIONS
 #: how often each activity is chosen when it is available in the room
 ACTIVITY_WEIGHTS = {"sit": 0.35, "lie": 0.2, "squat": 0.2, "stand": 0.25}
@@ -196,12 +199,18 @@ class RoomEpisodes:
         track.add(*blend(start, first, 8), "stand")
         track.add(w.local[1:], w.root[1:], w.transl[1:], "walk")
 
-    def _stand_up_to(self, track: Track, xy: np.ndarray, yaw: float, rng: np.random.Generator, label: str) -> bool:
+    def _stand_up_to(self, track: Track, xy: np.ndarray, yaw: float, rng: np.random.Generator, label: str,
+                     settled: bool = False) -> bool:
+        """Blend from the last frame to standing at `xy`; `settled`: every frame on the support under it."""
         stand = self._stand_at(xy, yaw, rng)
         if stand is None:
             return False
-        track.add(*blend(track.last, stand, self._seconds(rng, 0.9, 1.3)), label)
+        n = self._seconds(rng, 0.9, 1.3)
+        track.add(*(self._settled_blend(track.last, stand, n) if settled else blend(track.last, stand, n)), label)
         return True
+
+    def _settled_blend(self, a: State, b: State, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return settled_blend(self.poser, self.pre.sdf, (a.local, a.root, a.transl), (b.local, b.root, b.transl), n)
 
     def _transition_to(self, track: Track, target: State, label: str, rng: np.random.Generator,
                        seconds: tuple[float, float]) -> None:
@@ -235,20 +244,7 @@ class RoomEpisodes:
             self._hold(track, sit, (2.0, 6.0), "sit", rng)
             return self._stand_up_to(track, approach, yaw, rng, "sit_to_stand")
         if kind == "lie" and self.beds:
-            item = self.beds[rng.integers(len(self.beds))]
-            lying = self._place_lie(item, rng)
-            sitting = self._place_sit(item, rng) if lying is not None else None
-            arrived = None if sitting is None else self._arrive_facing(track, sitting[0], sitting[2], rng)
-            if arrived is None:
-                return False
-            (lie_placement, lie_local), (sit_placement, sit_local, _), (approach, yaw) = lying, sitting, arrived
-            lie = State(lie_local, lie_placement.root, lie_placement.transl)
-            self._transition_to(track, lie, "stand_to_lie", rng, (1.4, 2.0))
-            self._hold(track, lie, (3.0, 8.0), "lie", rng)
-            sit = State(sit_local, sit_placement.root, sit_placement.transl)
-            self._transition_to(track, sit, "lie_to_sit", rng, (1.3, 1.8))
-            self._hold(track, sit, (0.7, 1.5), "sit", rng)
-            return self._stand_up_to(track, approach, yaw, rng, "sit_to_stand")
+            return self._lie(track, self.beds[rng.integers(len(self.beds))], rng)
         if kind in ("squat", "stand"):
             spot = self.random_floor_spot(rng)
             yaw = float(rng.uniform(-np.pi, np.pi))
@@ -265,6 +261,44 @@ class RoomEpisodes:
             self._hold(track, squat, (1.5, 4.0), "squat", rng)
             return self._stand_up_to(track, spot, yaw, rng, "squat_to_stand")
         return False
+
+    def _lie(self, track: Track, item: FurnitureItem, rng: np.random.Generator) -> bool:
+        """Walk to the edge of a bed or sofa, sit down on it, lie down, lie, sit back up on the edge, stand up.
+
+        The edge seat is a sit placement on the same item with the feet put down on the floor; sitting down
+        on it and standing up from it are blends settled onto the support (`bedside.settled_blend`), lying
+        down and getting up go through sitting along the bed (`bedside.lie_down`). The draws from `rng` are
+        those the single stand -> lie -> sit blends made before (one duration per transition, the holds,
+        the stand pose); the new choices (sit hold on the edge, how the legs come up) come from a child
+        generator spawned from it, which leaves `rng`'s stream, and with it the activities after this one,
+        as they were.
+        """
+        lying = self._place_lie(item, rng)
+        sitting = self._place_sit(item, rng) if lying is not None else None
+        if sitting is None:
+            return False
+        (lie_placement, lie_local), (sit_placement, sit_local, facing) = lying, sitting
+        sit_local, sit_transl = feet_on_floor(self.poser, self.pre.sdf, self.rig, sit_local, sit_placement.root,
+                                              sit_placement.transl, facing, self.floor_z)
+        edge = State(sit_local, sit_placement.root, sit_transl)
+        arrived = self._arrive_facing(track, replace(sit_placement, transl=sit_transl), facing, rng)
+        if arrived is None:
+            return False
+        approach, yaw = arrived
+        own = rng.spawn(1)[0]
+        lie = State(lie_local, lie_placement.root, lie_placement.transl)
+        track.add(*self._settled_blend(track.last, edge, self._seconds(rng, 1.0, 1.4)), "stand_to_sit")
+        self._hold(track, edge, (0.4, 1.0), "sit", own)
+        down = lie_down(self.poser, self.pre.sdf, (edge.local, edge.root, edge.transl),
+                        (lie.local, lie.root, lie.transl), own, self.fps)
+        track.add(*(x[1:] for x in down), "sit_to_lie")
+        self._hold(track, lie, (3.0, 8.0), "lie", rng)
+        rng.uniform()  # the draw of the former lie_to_sit duration (now drawn in `lie_down`)
+        up = lie_down(self.poser, self.pre.sdf, (edge.local, edge.root, edge.transl),
+                      (lie.local, lie.root, lie.transl), own, self.fps)
+        track.add(*(x[::-1][1:] for x in up), "lie_to_sit")
+        self._hold(track, edge, (0.7, 1.5), "sit", rng)
+        return self._stand_up_to(track, approach, yaw, rng, "sit_to_stand", settled=True)
 
     def episode(self, rng: np.random.Generator, duration_s: float) -> Track:
         """A continuous episode of about `duration_s` seconds, starting standing at a random spot."""

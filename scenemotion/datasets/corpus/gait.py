@@ -1,11 +1,21 @@
-"""Procedural walking along a path: footsteps, planted stance feet, leg IK, arm swing, pelvis bob.
+"""Procedural walking along a path: footsteps, planted stance feet that roll heel to toe, leg IK, arm swing,
+pelvis bob and sway.
 
 The pelvis follows the path at a speed that eases in and out; footsteps alternate along the path
-every `step_m`, offset to either side; a foot is planted (its ankle fixed in the world) from the
-moment the pelvis is half a step before its footstep until half a step after, and swings to its
-next footstep on a low arc in between. Two-bone IK then gives hip and knee rotations, and the foot
-is kept parallel to the floor, so stance feet do not slide. Where a straight leg would not reach its
-foot (the back foot late in a stance, the outer foot at a turn) the pelvis lowers, smoothly, instead.
+every `step_m`, offset to either side. A foot is on the floor from the moment the pelvis is about
+half a step before its footstep until about half a step after (60 % of the gait cycle, as in people):
+it lands on the heel with the toes up and rolls flat about the heel, stays flat, then lifts the heel
+and rolls about the toe tip (push-off), so the part of the sole touching the floor never slides. It
+then swings to its next footstep: the toe lifts, the foot pitches toes-down early in the swing (the
+ankle peaks there) and toes-up before the heel strikes. Two-bone IK gives hip and knee rotations.
+The pelvis is highest over the stance foot (mid-stance) and lowest in double support, and sways
+toward the stance foot. Where a straight leg would not reach its foot (the back foot late in a
+stance, the outer foot at a turn) the pelvis lowers, smoothly, instead.
+
+The parameter ranges of `GaitStyle.sample` follow textbook walking (Perry & Burnfield, Gait Analysis,
+2010: heel strike 0 %, foot flat ~10 %, heel off ~35 %, toe off 60 % of the cycle; cadence ~85-105
+steps/min at 0.7-1.15 m/s; pelvis bob and sway ~3-5 cm peak-to-peak) and the CMU walking of
+subject 1 (`benchmarks/gait.py` compares them with `scenemotion.metrics.gait`).
 """
 
 from __future__ import annotations
@@ -24,20 +34,34 @@ class GaitStyle:
     """Walking parameters, drawn per walk from a generator by `GaitStyle.sample`."""
 
     speed_mps: float = 1.0
-    step_m: float = 0.5
-    foot_lateral_m: float = 0.1
-    lift_m: float = 0.06
-    pelvis_drop_m: float = 0.05  #: the pelvis walks this much lower than standing (knees soft)
-    bob_m: float = 0.012
+    step_m: float = 0.61  #: footstep spacing along the path (heel strike to heel strike of the other foot)
+    foot_lateral_m: float = 0.085  #: ankle off the path centre line, either side
+    lift_m: float = 0.04  #: peak height of the swing foot's lowest point above the floor
+    pelvis_drop_m: float = 0.035  #: the pelvis walks this much lower than standing, on average (knees soft)
+    bob_m: float = 0.015  #: pelvis up and down about that: highest at mid-stance (half the peak-to-peak)
+    sway_m: float = 0.02  #: pelvis toward the stance foot at mid-stance (half the peak-to-peak)
+    heel_strike_deg: float = 10.0  #: toes up as the heel lands
+    toe_off_deg: float = 20.0  #: heel up as the toe leaves the floor (the roll about the toe tip)
+    swing_pitch_deg: float = 42.0  #: toes down early in the swing
     arm_swing_deg: float = 18.0
     lean_deg: float = 4.0
 
     @classmethod
     def sample(cls, rng: np.random.Generator) -> "GaitStyle":
+        """A style drawn with eight uniform draws, as the gait always has (so a gait change leaves the rest of an
+        episode's random stream, and with it the corpus's other actions, as it was); the foot angles and the sway
+        follow the speed (people roll further heel to toe, and sway less, the faster they walk)."""
+        # indoor walking; the swing ankle peaks at ~3.5x the walking speed (people: ~4.5 m/s at 1.3 m/s), and the
+        # corpus keeps every joint under 5 m/s, so faster walks are left out
         speed = rng.uniform(0.7, 1.15)
-        return cls(speed_mps=speed, step_m=float(np.clip(0.42 * speed + rng.uniform(0.02, 0.1), 0.35, 0.56)),
-                   foot_lateral_m=rng.uniform(0.08, 0.12), lift_m=rng.uniform(0.04, 0.08),
-                   pelvis_drop_m=rng.uniform(0.04, 0.06), bob_m=rng.uniform(0.006, 0.016),
+        fast = (speed - 0.7) / 0.45  # 0 at the slowest, 1 at the fastest
+        # step length grows with speed, cadence too: ~85 steps/min at 0.7 m/s, ~104 at 1.15 m/s
+        step = float(np.clip(0.26 + 0.35 * speed + rng.uniform(-0.04, 0.04), 0.45, 0.72))
+        lateral, lift = rng.uniform(0.07, 0.1), rng.uniform(0.03, 0.05)
+        return cls(speed_mps=speed, step_m=step, foot_lateral_m=lateral, lift_m=lift,
+                   pelvis_drop_m=rng.uniform(0.025, 0.045), bob_m=rng.uniform(0.01, 0.02),
+                   sway_m=lateral * (0.36 - 0.1 * fast), heel_strike_deg=6 + 6 * fast, toe_off_deg=16 + 6 * fast,
+                   swing_pitch_deg=36 + 6 * fast + 6 * (lift - 0.03) / 0.02,
                    arm_swing_deg=rng.uniform(8, 28), lean_deg=rng.uniform(0, 7))
 
 
@@ -124,6 +148,62 @@ def _speed_profile(length_m: float, speed: float, fps: float, ease_s: float = 0.
     return s / s[-1] * length_m
 
 
+#: the sole about the ankle in the rest pose (the foot faces -y): its toe tip this far ahead of the ankle and
+#: the back of its heel this far behind, both at the floor, the rig's rest ankle height below it (Anny's sole)
+TOE_M = 0.21
+HEEL_M = 0.03
+#: double support on either side of a swing, as a share of a step of arc length (swing: 1 - 2 x this of a step,
+#: 42 % of the gait cycle; stance 58 %)
+DOUBLE_SUPPORT = 0.08
+#: heel strike to foot flat (the roll about the heel), and heel off to toe off (about the toe tip), as
+#: shares of a stride (two steps) of arc length: foot flat at ~8 %, heel off at ~34 %, toe off at 58 %
+HEEL_ROLL = 0.08
+TOE_ROLL = 0.24
+#: the first and last share of a swing: the toe lifts off / the heel sets down straight up and down, to
+#: `CLEAR_M`, so that nothing of the foot moves along the floor while it touches it
+LIFT_OFF = 0.04
+CLEAR_M = 0.012
+#: share of the swing's travel over which the foot speeds up (and, at its end, slows down): a flat-topped speed
+#: profile, whose peak (1 / (1 - ACCEL) x the mean) is lower than a smoothstep's (1.5 x)
+ACCEL = 0.25
+
+
+def _travel(v: np.ndarray, accel: float = ACCEL) -> np.ndarray:
+    """Share of the way (0 to 1) at progress `v` in [0, 1] with a speed that rises over `accel`, stays, and falls."""
+    v = np.clip(np.asarray(v, dtype=np.float64), 0.0, 1.0)
+
+    def rise(x):  # integral of smoothstep from 0 to x (x in [0, 1]), times accel
+        return accel * (x ** 3 - 0.5 * x ** 4)
+
+    head = rise(np.clip(v / accel, 0, 1))
+    mid = 0.5 * accel + (v - accel)
+    out = np.where(v < accel, head, np.where(v > 1 - accel, (1 - accel) - rise(np.clip((1 - v) / accel, 0, 1)), mid))
+    return out / (1 - accel)
+
+
+def _keyed(v: np.ndarray, keys: list[tuple[float, float]]) -> np.ndarray:
+    """Values at `v` eased (smoothstep) between `keys` [(v, value), ...] with increasing v."""
+    out = np.full(np.shape(v), keys[0][1], dtype=np.float64)
+    for (v0, a), (v1, b) in zip(keys[:-1], keys[1:]):
+        inside = (v > v0) & (v <= v1) if v1 > v0 else np.zeros(np.shape(v), bool)
+        out = np.where(inside, a + (b - a) * smoothstep((v - v0) / max(v1 - v0, 1e-9)), out)
+    return np.where(v > keys[-1][0], keys[-1][1], out)
+
+
+def _pitched(pitch: np.ndarray, pivot: np.ndarray) -> np.ndarray:
+    """Ankle offsets (T, 3) from a flat foot's ankle, in its own (yaw-free) frame, when the foot pitches by
+    `pitch` (T,) radians (> 0: heel up) about the sole point `pivot` (3,) given relative to the ankle."""
+    c, s = np.cos(pitch), np.sin(pitch)
+    rotated = np.stack([np.full_like(pitch, pivot[0]), c * pivot[1] - s * pivot[2], s * pivot[1] + c * pivot[2]], -1)
+    return pivot[None] - rotated
+
+
+def _ankle_over_sole(pitch: np.ndarray, ankle_h: float) -> np.ndarray:
+    """Height (T,) of the ankle above the lowest point of a foot pitched by `pitch` (T,) radians (> 0: heel up)."""
+    c, s = np.cos(pitch), np.sin(pitch)
+    return np.maximum(TOE_M * s + ankle_h * c, -HEEL_M * s + ankle_h * c)
+
+
 def walk(path_xy: np.ndarray, floor_z: float, start_yaw: float, bone_names: tuple[str, ...], rig: RigGeometry,
          rng: np.random.Generator, fps: float = 30.0, style: GaitStyle | None = None) -> WalkFrames:
     """Walk along `path_xy` (P, 2), starting and ending with the feet side by side."""
@@ -146,7 +226,10 @@ def walk(path_xy: np.ndarray, floor_z: float, start_yaw: float, bone_names: tupl
         xy = np.stack([np.interp(s, arc, path[:, k]) for k in range(2)], axis=-1)
         return xy, np.interp(s, arc, path_yaw)
 
-    pelvis_xy, yaw = at(sigma)
+    def left_of(y: np.ndarray) -> np.ndarray:
+        return np.stack([np.cos(y), np.sin(y)], axis=-1)  # the body's +x (its left) in the world
+
+    path_xy_t, yaw = at(sigma)
     n_steps = max(1, int(round(length / style.step_m)))
     step = length / n_steps
     # footsteps: right foot stays at 0, left steps first; a_j = j * step; the last foot joins the other at the end
@@ -158,49 +241,93 @@ def walk(path_xy: np.ndarray, floor_z: float, start_yaw: float, bone_names: tupl
 
     def foot_world(s: float, side: str) -> np.ndarray:
         xy, y = at(np.array([s]))
-        left = np.array([np.cos(y[0]), np.sin(y[0])])  # the body's +x (its left) in the world
         offset = style.foot_lateral_m * (1 if side == "L" else -1)
-        return np.array([*(xy[0] + offset * left), floor_z + rig.ankle[side][2]])
+        return np.array([*(xy[0] + offset * left_of(y)[0]), floor_z + rig.ankle[side][2]])
 
-    T = len(sigma)
-    ankles = {s: np.zeros((T, 3)) for s in "LR"}
-    foot_yaw = {s: np.zeros(T) for s in "LR"}
-    lift = {s: np.zeros(T) for s in "LR"}
-    prev = {"L": 0.0, "R": 0.0}  # arc length of each foot's current footstep (both start at 0)
-    for s in "LR":
-        ankles[s][:] = foot_world(0.0, s)
-        foot_yaw[s][:] = yaw[0]
-    margin = 0.08 * step  # double support on either side of a swing
+    # per foot: its footsteps (arc length along the path) and the swings (lo, hi) between consecutive ones
+    footsteps = {"L": [0.0], "R": [0.0]}
+    swings: dict[str, list[tuple[float, float]]] = {"L": [], "R": []}
+    margin = DOUBLE_SUPPORT * step
     for j in range(1, len(a)):
-        side, target = foot_of[j], a[j]
-        other = a[j - 1]
+        side, other = foot_of[j], a[j - 1]
         lo = max(0.0, other - step / 2 + margin) if j < len(a) - 1 else max(0.0, length - step / 2)
         hi = min(length, other + step / 2 - margin) if j < len(a) - 1 else length
         if j == 1:
             lo, hi = 0.0, min(length, step / 2)
-        src, dst = foot_world(prev[side], side), foot_world(target, side)
-        src_yaw, dst_yaw = at(np.array([prev[side]]))[1][0], at(np.array([target]))[1][0]
-        frames = np.flatnonzero(sigma >= lo)  # from this swing on (later swings overwrite their own frames)
-        u = np.ones(len(frames)) if hi <= lo else np.clip((sigma[frames] - lo) / (hi - lo), 0, 1)
-        e = smoothstep(u)
-        ankles[side][frames] = src + e[:, None] * (dst - src)
-        foot_yaw[side][frames] = src_yaw + e * (dst_yaw - src_yaw)
-        lift[side][frames] = np.where((u > 0) & (u < 1), style.lift_m * np.sin(np.pi * u), 0.0)
-        prev[side] = target
+        swings[side].append((lo, max(lo, hi)))
+        footsteps[side].append(float(a[j]))
 
-    # pelvis: lower while walking, bobbing twice per stride, with the ease of the speed profile
+    T = len(sigma)
+    stride = 2 * step
+    heel_pitch, toe_pitch = np.radians(style.heel_strike_deg), np.radians(style.toe_off_deg)
+    swing_pitch = np.radians(style.swing_pitch_deg)
+    ankles = {s: np.zeros((T, 3)) for s in "LR"}
+    foot_yaw = {s: np.zeros(T) for s in "LR"}
+    pitch = {s: np.zeros(T) for s in "LR"}
+    for side in "LR":
+        ankle_h = float(rig.ankle[side][2])
+        toe, heel = np.array([0.0, -TOE_M, -ankle_h]), np.array([0.0, HEEL_M, -ankle_h])
+        steps_s, sw = footsteps[side], swings[side]
+        flat = [foot_world(s, side) for s in steps_s]
+        yaws = [float(at(np.array([s]))[1][0]) for s in steps_s]
+        # stance k on footstep k, from the landing (end of swing k-1) to the lift-off (start of swing k)
+        bounds = [(0.0 if k == 0 else sw[k - 1][1], length if k == len(sw) else sw[k][0]) for k in range(len(steps_s))]
+        heel_len = [0.0 if k == 0 else min(HEEL_ROLL * stride, 0.3 * (b - a_)) for k, (a_, b) in enumerate(bounds)]
+        toe_len = [0.0 if k == len(sw) else min(TOE_ROLL * stride, 0.6 * (b - a_)) for k, (a_, b) in enumerate(bounds)]
+        land = [heel_pitch * h / (HEEL_ROLL * stride) for h in heel_len]  # toes up as the heel lands, per footstep
+        leave = [toe_pitch * t / (TOE_ROLL * stride) for t in toe_len]  # heel up as the toe leaves, per footstep
+
+        def offset(k: int, p: np.ndarray, flat=flat, yaws=yaws, heel=heel, toe=toe) -> np.ndarray:
+            """Ankle (T, 3) on footstep k, the foot pitched by p (T,): toes up about the heel, heel up about the toe."""
+            local = np.where((p < 0)[:, None], _pitched(p, heel), _pitched(p, toe))
+            return flat[k] + np.einsum("ij,tj->ti", yaw_matrix(yaws[k]), local)
+
+        for k, (s0, s1) in enumerate(bounds):
+            idx = np.flatnonzero((sigma >= s0) & (sigma <= s1))
+            if not len(idx):
+                continue
+            p = np.zeros(len(idx))
+            if heel_len[k] > 0:
+                p -= land[k] * (1 - smoothstep((sigma[idx] - s0) / heel_len[k]))
+            if toe_len[k] > 0:
+                p += leave[k] * smoothstep((sigma[idx] - (s1 - toe_len[k])) / toe_len[k])
+            ankles[side][idx], foot_yaw[side][idx], pitch[side][idx] = offset(k, p), yaws[k], p
+        for k, (lo, hi) in enumerate(sw):
+            idx = np.flatnonzero((sigma > lo) & (sigma < hi))
+            if not len(idx):
+                continue
+            u = (sigma[idx] - lo) / (hi - lo)
+            v = np.clip((u - LIFT_OFF) / (1 - 2 * LIFT_OFF), 0.0, 1.0)
+            start = offset(k, np.array([leave[k]]))[0]  # toe-off pose on footstep k
+            end = offset(k + 1, np.array([-land[k + 1]]))[0]  # heel-strike pose on footstep k + 1
+            # a short swing (the first step from standing, the last one joining the feet, a shuffle) lifts and
+            # pitches the foot less: in proportion to its length, full from 0.9 of a stride
+            full = min(1.0, float(np.linalg.norm(end[:2] - start[:2])) / (0.9 * stride))
+            p = _keyed(v, [(0.0, leave[k]), (0.25, max(leave[k], full * swing_pitch)), (0.6, 0.0), (1.0, -land[k + 1])])
+            e = _travel(v)
+            clear = np.where(u < LIFT_OFF, CLEAR_M * smoothstep(u / LIFT_OFF),
+                             np.where(u > 1 - LIFT_OFF, CLEAR_M * smoothstep((1 - u) / LIFT_OFF),
+                                      CLEAR_M + full * max(style.lift_m - CLEAR_M, 0.0) * np.sin(np.pi * v)))
+            ankles[side][idx, :2] = start[:2] + e[:, None] * (end[:2] - start[:2])
+            ankles[side][idx, 2] = floor_z + clear + _ankle_over_sole(p, ankle_h)
+            foot_yaw[side][idx] = yaws[k] + e * (yaws[k + 1] - yaws[k])
+            pitch[side][idx] = p
+
+    # pelvis: lower while walking, highest over the stance foot (sigma = a_j) and lowest in double support,
+    # swaying toward the stance foot (left footsteps are the odd j), with the ease of the speed profile
     speed = np.gradient(sigma) * fps
     moving = np.clip(speed / max(style.speed_mps, 1e-6), 0, 1)
     bob = style.bob_m * np.cos(2 * np.pi * sigma / step)
-    pelvis_z = floor_z + rig.root[2] - moving * (style.pelvis_drop_m + bob)
+    pelvis_z = floor_z + rig.root[2] - moving * (style.pelvis_drop_m - bob)
+    sway = -style.sway_m * np.cos(np.pi * sigma / step) * moving
+    pelvis_xy = path_xy_t + sway[:, None] * left_of(yaw)
     root = yaw_matrix(yaw)
     # lower the pelvis where a straight leg would not reach its foot (the back foot late in a stance, at
     # turns): a leg held straight drags its foot and snaps the knee when the target comes back in reach
-    targets = {side: ankles[side] + np.column_stack([np.zeros((T, 2)), lift[side]]) for side in "LR"}
     drop = np.zeros(T)
     for side in "LR":
         hip0 = np.column_stack([pelvis_xy, pelvis_z]) + np.einsum("tij,j->ti", root, rig.hip[side] - rig.root)
-        drop = np.maximum(drop, reach_drop(hip0, targets[side], REACH * leg_length(rig, side)))
+        drop = np.maximum(drop, reach_drop(hip0, ankles[side], REACH * leg_length(rig, side)))
     pelvis_z = pelvis_z - smooth_drop(drop)
     transl = np.column_stack([pelvis_xy, pelvis_z])
 
@@ -213,15 +340,15 @@ def walk(path_xy: np.ndarray, floor_z: float, start_yaw: float, bone_names: tupl
     phase = np.pi * sigma / step
     for side, sign in (("L", 1.0), ("R", -1.0)):
         hip_world = transl + np.einsum("tij,j->ti", root, rig.hip[side] - rig.root)
-        target_world = targets[side]
-        target_local = np.einsum("tji,tj->ti", root, target_world - hip_world)  # into the pelvis frame
+        target_local = np.einsum("tji,tj->ti", root, ankles[side] - hip_world)  # into the pelvis frame
         hip, knee, _ = two_bone_ik(rig.knee[side] - rig.hip[side], rig.ankle[side] - rig.knee[side], target_local)
         local[:, index[f"upperleg01.{side}"]] = hip
         local[:, index[f"upperleg02.{side}"]] = np.eye(3)
         local[:, index[f"lowerleg01.{side}"]] = knee
         local[:, index[f"lowerleg02.{side}"]] = np.eye(3)
-        # foot parallel to the floor, turned to its own yaw: R_root R_hip R_knee R_foot = Rz(foot_yaw)
-        want = np.einsum("tji,tjk->tik", root, yaw_matrix(foot_yaw[side]))
+        # the foot turned to its own yaw and pitched: R_root R_hip R_knee R_foot = Rz(foot_yaw) Rx(pitch)
+        world_foot = np.einsum("tij,tjk->tik", yaw_matrix(foot_yaw[side]), rotations_about_x(np.degrees(pitch[side])))
+        want = np.einsum("tji,tjk->tik", root, world_foot)
         local[:, index[f"foot.{side}"]] = np.einsum("tji,tjk->tik", hip @ knee, want)
         # arms swing opposite to the leg on the same side
         swing = style.arm_swing_deg * moving * np.sin(phase) * sign  # positive about +x swings back

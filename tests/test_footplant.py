@@ -1,0 +1,142 @@
+"""Planted feet (`scenemotion.optimize.footplant`): a gliding walk gets stance feet that stay put on the floor,
+steps of human length, and legs that reach them; bodies that are not on their feet are left alone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from scenemotion.body.pose_code import yaw_6d
+from scenemotion.config import DEFAULT_FOOT_PLANT
+from scenemotion.metrics.gait import leg_length_m, motion_gait_stats, steady_walking, summarize_gait
+from scenemotion.optimize.footplant import forward, free_footprint, leg_rig, plant_feet, sixd_to_rotmat
+
+FPS = 30.0
+
+
+def _gliding_walk(body, seconds: float = 4.0, speed: float = 0.8, floor_z: float = 0.0):
+    """The rest pose carried along +x at `speed` (0.5 s standing before and after, easing in and out over
+    0.5 s), facing +x: both feet glide."""
+    t = int(seconds * FPS)
+    pose = body.identity_pose(t).numpy()
+    yaw = np.pi / 2  # the rest body faces −y; +90° about z turns it to face +x
+    orient = yaw_6d(torch.full((t,), yaw)).numpy()
+    transl = np.repeat(body.rest_transl.numpy()[None], t, 0).astype(np.float64)
+    transl[:, 2] += floor_z
+    time = np.arange(t) / FPS
+    v = speed * np.clip(np.minimum(time - 0.5, seconds - 0.5 - time) / 0.5, 0.0, 1.0)
+    transl[:, 0] += np.concatenate([[0.0], np.cumsum(v[1:]) / FPS])
+    return pose, orient, transl
+
+
+def _joints(body, pose, orient, transl) -> tuple[np.ndarray, np.ndarray]:
+    with torch.no_grad():
+        out = body(torch.as_tensor(pose, dtype=torch.float32), torch.as_tensor(orient, dtype=torch.float32),
+                   torch.as_tensor(transl, dtype=torch.float32))
+    return out.joints.numpy(), out.vertices.numpy()
+
+
+def _gait(body, joints: np.ndarray) -> dict[str, float]:
+    labels = steady_walking(joints, np.full(len(joints), "walk"), body.joint_names, FPS, 0.0,
+                            float(body.rest_transl[2]))
+    return summarize_gait(motion_gait_stats(joints, labels, body.joint_names, FPS, 0.0,
+                                            leg_length_m(body.joint_names, body.rest_joints.numpy())))
+
+
+@pytest.fixture(scope="module")
+def walk(body):
+    pose, orient, transl = _gliding_walk(body)
+    planted = plant_feet(body, 0.0, pose, orient, transl, FPS)
+    return (pose, orient, transl), planted
+
+
+def test_the_rig_kinematics_reproduce_the_body_model(body) -> None:
+    pose, orient, transl = _gliding_walk(body, 1.0)
+    pose = pose + 0.05 * np.sin(np.arange(pose.size).reshape(pose.shape))  # some bend in every bone
+    rig = leg_rig(body)
+    _, pos = forward(rig, sixd_to_rotmat(pose.reshape(len(pose), -1, 6)), sixd_to_rotmat(orient), transl)
+    joints, _ = _joints(body, pose, orient, transl)
+    np.testing.assert_allclose(pos, joints, atol=1e-4)
+
+
+def test_a_gliding_walk_gets_feet_planted_on_the_floor(body, walk) -> None:
+    (pose, orient, transl), planted = walk
+    before, _ = _joints(body, pose, orient, transl)
+    after, verts = _joints(body, planted.pose, planted.global_orient, planted.transl)
+    rig = leg_rig(body)
+    for f, side in enumerate(("left", "right")):
+        ankle = rig.legs[side].ankle
+        still = planted.stance[1:, f] & planted.stance[:-1, f]
+        assert still.mean() > 0.3  # a good share of the walk each foot is flat on the floor ...
+        moves = np.linalg.norm(np.diff(after[:, ankle], axis=0), axis=1)[still]
+        assert moves.max() < 1e-3  # ... and then does not move
+        height = after[planted.stance[:, f], ankle, 2] - rig.legs[side].ankle_height_m
+        np.testing.assert_allclose(height, 0.0, atol=2e-3)  # on the floor, not above it
+        glide = np.linalg.norm(np.diff(before[:, ankle], axis=0), axis=1)
+        cruising = still & (np.linalg.norm(np.diff(transl[:, :2], axis=0), axis=1) * FPS > 0.75)
+        assert cruising.sum() > 10 and glide[cruising].min() > 0.02  # where the input foot glided 2.7 cm a frame
+    assert verts[:, :, 2].min() > -0.01  # no foot through the floor
+
+
+def test_the_planted_walk_has_human_gait_statistics_and_the_glide_has_none(body, walk) -> None:
+    (pose, orient, transl), planted = walk
+    glide = _gait(body, _joints(body, pose, orient, transl)[0])
+    steps = _gait(body, _joints(body, planted.pose, planted.global_orient, planted.transl)[0])
+    # CMU subject 1 (benchmarks/gait.py): stance ratio 0.46, 0.67 leg lengths a step, mid-stance ankle 0.065 m/s
+    assert not glide["stance_ratio"] > 0.1  # NaN or ~0: the gliding feet never plant
+    assert 0.31 <= steps["stance_ratio"] <= 0.69
+    assert 0.45 <= steps["step_length_legs"] <= 1.0
+    assert steps["mid_stance_speed_mps"] < 0.05
+    assert steps["alternation"] < -0.5  # the feet take turns
+    assert 0.14 <= steps["swing_height_m"] <= 0.32
+
+
+def test_the_leg_ik_puts_the_ankle_on_its_target(body, walk) -> None:
+    _, planted = walk
+    after, _ = _joints(body, planted.pose, planted.global_orient, planted.transl)
+    rig = leg_rig(body)
+    for f, side in enumerate(("left", "right")):
+        held = planted.targets.weight[:, f] >= 1.0
+        err = np.linalg.norm(after[held, rig.legs[side].ankle] - planted.targets.ankle[held, f], axis=1)
+        assert err.max() < 2e-3
+
+
+def test_the_same_motion_gives_the_same_feet(body, walk) -> None:
+    (pose, orient, transl), planted = walk
+    again = plant_feet(body, 0.0, pose, orient, transl, FPS)
+    assert np.array_equal(again.pose, planted.pose) and np.array_equal(again.transl, planted.transl)
+
+
+def test_a_lying_body_is_left_as_it_is(body) -> None:
+    t = 60
+    pose = body.identity_pose(t).numpy()
+    lying = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # on its back, head along −y
+    orient = np.repeat(np.concatenate([lying[:, 0], lying[:, 1]])[None], t, 0)
+    transl = np.tile([1.0, 1.0, 0.55], (t, 1)) + np.linspace(0, 0.3, t)[:, None] * [1, 0, 0]
+    out = plant_feet(body, 0.0, pose, orient, transl, FPS)
+    np.testing.assert_allclose(out.pose, pose, atol=1e-6)
+    np.testing.assert_allclose(out.transl, transl, atol=1e-6)
+    assert not out.stance.any()
+
+
+def test_a_footprint_inside_furniture_moves_to_the_nearest_clear_floor(body) -> None:
+    rig = leg_rig(body)
+    lo, hi = np.array([0.8, -0.5, 0.0]), np.array([1.3, 0.5, 0.45])  # a 0.45 m high box
+
+    def clearance(points: np.ndarray) -> np.ndarray:  # the box's SDF (a floor-free scene)
+        q = np.maximum(lo - points, points - hi)
+        return np.where(q.max(1) > 0, np.linalg.norm(np.maximum(q, 0), axis=1), q.max(1))
+
+    ground = lambda xy: np.zeros(len(np.atleast_2d(xy)))  # noqa: E731
+    moved = free_footprint(rig.legs["left"], ground, clearance, np.array([0.9, 0.0]), 0.0)
+    assert moved[0] < 0.8 - 0.03 or moved[0] > 1.3 + 0.03 or abs(moved[1]) > 0.5  # out of the box ...
+    assert np.linalg.norm(moved - [0.9, 0.0]) <= 0.45  # ... and near where it was
+    clear = free_footprint(rig.legs["left"], ground, clearance, np.array([0.2, 0.0]), 0.0)
+    np.testing.assert_array_equal(clear, [0.2, 0.0])  # a clear footprint stays
+
+
+def test_planting_can_be_turned_off(body) -> None:
+    pose, orient, transl = _gliding_walk(body, 1.5)
+    out = plant_feet(body, 0.0, pose, orient, transl, FPS, DEFAULT_FOOT_PLANT.replace(enabled=False))
+    np.testing.assert_allclose(out.pose, pose, atol=1e-6)

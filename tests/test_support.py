@@ -1,0 +1,102 @@
+"""Is the body held up by something: floating frames, the largest vertex move, limb support at an anchor —
+and the anchor optimisation's support term that brings a raised leg down onto the bed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from scenemotion.anchors.optimize import optimize_anchors
+from scenemotion.anchors.sample import body_arms
+from scenemotion.body.pose_code import encode
+from scenemotion.config import DEFAULT_ANCHORS
+from scenemotion.metrics.support import floating_frames, largest_vertex_move_m, limb_support
+from scenemotion.pipeline.quality import resting_ends
+
+BED_Z = 0.5
+
+
+def _rot_x(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+
+def _lying(body, bones: dict[str, np.ndarray] | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A body on its back on a bed top at BED_Z (face up, head along +y), with local rotations `bones`."""
+    local = np.tile(np.eye(3), (len(body.bone_names), 1, 1))
+    for name, rot in (bones or {}).items():
+        local[body.bone_names.index(name)] = rot
+    pose = encode(torch.as_tensor(local[None], dtype=torch.float32))
+    root = _rot_x(-90.0)  # the body's front (−y) turns up, its head (+z) along +y
+    orient = torch.as_tensor(np.concatenate([root[:, 0], root[:, 1]])[None], dtype=torch.float32)
+    transl = torch.zeros(1, 3)
+    with torch.no_grad():
+        v = body(pose, orient, transl).vertices[0].numpy()
+    trunk = np.union1d(body.parts["back"].numpy(), body.parts["buttocks"].numpy())
+    transl[0, 2] = float(BED_Z - v[trunk, 2].min() + 0.003)
+    return pose, orient, transl
+
+
+def _verts(body, pose, orient, transl) -> np.ndarray:
+    with torch.no_grad():
+        return body(pose, orient, transl).vertices[0].numpy()
+
+
+def test_a_standing_body_rests_on_its_feet_and_a_hovering_one_does_not(body) -> None:
+    rest = body(*body.rest_inputs(1)).vertices[0].detach().numpy()
+    ends = resting_ends(body, "stand")
+    on_floor = limb_support(rest, rest[:, 2], ends)  # the floor plane z = 0: SDF = height
+    assert on_floor["lifted_m"] < 0.01 and on_floor["resting"] == 1.0
+    up = rest + [0, 0, 0.2]
+    hovering = limb_support(up, up[:, 2], ends)
+    assert hovering["lifted_m"] == pytest.approx(0.2, abs=0.01) and hovering["resting"] == 0.0
+
+
+def test_a_raised_arm_is_a_limb_resting_on_nothing_and_an_arm_on_the_body_is_not(body) -> None:
+    ends = resting_ends(body, "lie")
+    raised = _verts(body, *_lying(body, {"upperarm01.L": _rot_x(-90.0)}))  # the left arm points at the ceiling
+    up = limb_support(raised, raised[:, 2] - BED_Z, ends)
+    assert up["lifted_part"] == "left_hand" and up["lifted_m"] > 0.4 and up["resting"] < 1.0
+    # the same hand laid on the chest: 50 cm above the bed, but resting on the body
+    hand = ends["left_hand"][0]
+    arms = body_arms(body).numpy()
+    chest = np.setdiff1d(np.arange(body.num_vertices), np.concatenate([arms, ends["head"][0]]))
+    top = chest[np.argmax(raised[chest, 2])]
+    on_chest = raised.copy()
+    on_chest[hand] += raised[top] - raised[hand][np.argmin(raised[hand, 2])] + [0.0, 0.0, 0.01]
+    assert (on_chest[hand, 2] - BED_Z).min() > 0.15
+    calm = limb_support(on_chest, on_chest[:, 2] - BED_Z, {"left_hand": ends["left_hand"]})
+    assert calm["lifted_m"] < 0.03 and calm["resting"] == 1.0
+
+
+def test_the_anchor_support_term_lowers_a_raised_leg_onto_the_bed(body) -> None:
+    pose, orient, transl = _lying(body, {"upperleg01.L": _rot_x(-50.0)})  # the left leg 50° up off the bed
+    ends = resting_ends(body, "lie")
+    before = limb_support(_verts(body, pose, orient, transl), _verts(body, pose, orient, transl)[:, 2] - BED_Z, ends)
+    assert before["lifted_part"] == "left_foot" and before["lifted_m"] > 0.3
+
+    def bed(points: torch.Tensor) -> torch.Tensor:  # the bed top as a plane, the scene's SDF above it
+        return points[..., 2] - BED_Z
+
+    contact = torch.zeros(1, body.num_vertices, dtype=torch.bool)
+    contact[0, body.parts["back"]] = True
+    support = torch.ones(1, body.num_vertices, dtype=torch.bool)
+    results = {}
+    for w in (DEFAULT_ANCHORS.w_opt_support, 0.0):
+        res = optimize_anchors(body, bed, pose, orient, transl, contact, DEFAULT_ANCHORS.replace(w_opt_support=w),
+                               support, body_arms(body))
+        v = _verts(body, res.pose, res.global_orient, res.transl)
+        results[w] = limb_support(v, v[:, 2] - BED_Z, ends)["lifted_m"]
+    assert results[DEFAULT_ANCHORS.w_opt_support] < 0.10  # the leg is down on the bed ...
+    assert results[0.0] > 0.2  # ... which the other terms alone do not do
+
+
+def test_floating_frames_and_the_largest_vertex_move() -> None:
+    sdf = np.array([[0.01, 0.5], [0.2, 0.04], [-0.01, 0.3], [0.05, 0.06]])
+    assert floating_frames(sdf) == pytest.approx(0.5)  # frames 1 and 3 touch nothing within 3 cm
+    v = np.zeros((3, 2, 3))
+    v[1, 1] = [0.0, 0.3, 0.0]
+    v[2, 1] = [0.0, 0.35, 0.0]
+    assert largest_vertex_move_m(v) == pytest.approx(0.3)
+    assert largest_vertex_move_m(v[:1]) == 0.0
