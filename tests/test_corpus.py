@@ -217,6 +217,7 @@ def test_every_action_is_in_train_and_test_and_no_room_is_in_both(corpus):
     assert not set(corpus.room_id[corpus.split == "train"]) & set(corpus.room_id[corpus.split == "test"])
 
 
+@pytest.mark.slow  # 20-35 s: `make test-slow` (CI) runs it
 def test_the_same_seed_gives_an_identical_corpus_and_another_seed_does_not(built, tmp_path):
     root, cache, report = built
     again = build_corpus(SMALL, tmp_path / "b", cache_root=cache)
@@ -227,6 +228,7 @@ def test_the_same_seed_gives_an_identical_corpus_and_another_seed_does_not(built
 
 
 
+@pytest.mark.slow  # 20-35 s: `make test-slow` (CI) runs it
 def test_another_seed_gives_other_motion_in_the_same_room(built, scenes, body):
     from scenemotion.datasets.corpus.build import plan_rooms, room_frames
     from scenemotion.datasets.corpus.placement import Poser

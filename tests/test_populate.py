@@ -213,6 +213,7 @@ def test_cli_populates_and_reports_bad_input_in_one_line(checkpoints, tmp_path) 
     assert bad.exit_code == 2 and "fly" in bad.output and "Traceback" not in bad.output
 
 
+@pytest.mark.slow  # 20-35 s: `make test-slow` (CI) runs it
 def test_one_sample_that_cannot_be_made_does_not_discard_the_others(config, models, monkeypatch, tmp_path) -> None:
     from scenemotion.errors import NoPlacementError
     from scenemotion.ids import derive_seed, sample_seed, stage_seed
@@ -240,6 +241,7 @@ def test_one_sample_that_cannot_be_made_does_not_discard_the_others(config, mode
     assert top["scenes"]["apartment_0"]["status"] == "partial"
 
 
+@pytest.mark.slow  # 20-35 s: `make test-slow` (CI) runs it
 def test_a_pose_that_fits_no_place_is_drawn_again(config, models, monkeypatch, tmp_path) -> None:
     """Stage 1 redraws a sample whose drawn pose fits no candidate place (another pose may), but not one whose
     room has no place at all: that error comes at once."""
