@@ -242,8 +242,9 @@ def _pair_points(template: PoseTemplate, vertex_idx: np.ndarray, nodes: np.ndarr
 
 
 def _terms(ctx: SceneContext, points: np.ndarray, is_contact: np.ndarray, action: str, exact: bool,
-           config: AnchorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(contact_m, penetration_m, semantic, on_support) of candidate bodies `points` (..., S, 3).
+           config: AnchorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(contact_m, penetration_m, semantic, on_support, deepest_m) of candidate bodies `points` (..., S, 3);
+    `deepest_m`: how far the deepest vertex is inside the scene (0 when none is).
 
     For "lie" the semantic term also counts, times `w_support / w_semantic`, the share of vertices
     that are not over the bed / sofa (a body lying across the bed's end, half in the air); `on_support` is
@@ -281,7 +282,7 @@ def _terms(ctx: SceneContext, points: np.ndarray, is_contact: np.ndarray, action
             sem = sem + (config.w_support / max(config.w_semantic, 1e-9)) * (1.0 - on_support)
         # a lying body rests whole on its bed: a limb far from every surface (a leg raised in the air) costs
         sem = sem + (config.w_floating / max(config.w_semantic, 1e-9)) * np.maximum(d - config.lie_float_m, 0.0).mean(-1)
-    return contact, pen, sem, on_support
+    return contact, pen, sem, on_support, np.maximum(-d, 0.0).max(-1)
 
 
 def _combine(contact: np.ndarray, pen: np.ndarray, sem: np.ndarray, config: AnchorConfig) -> np.ndarray:
@@ -308,7 +309,7 @@ def score_candidates(ctx: SceneContext, template: PoseTemplate, config: AnchorCo
     for start in range(0, C * Y, chunk):
         sl = slice(start, start + chunk)
         pts = rotated[yy[sl]] + transl[sl, None, :]
-        contact[sl], pen[sl], sem[sl], on[sl] = _terms(ctx, pts, is_contact, template.action, False, config)
+        contact[sl], pen[sl], sem[sl], on[sl], _ = _terms(ctx, pts, is_contact, template.action, False, config)
     shape = (C, Y)
     contact, pen, sem, on = contact.reshape(shape), pen.reshape(shape), sem.reshape(shape), on.reshape(shape)
     score = _combine(contact, pen, sem, config)
@@ -325,8 +326,7 @@ def exact_scores(ctx: SceneContext, cands: ScoredCandidates, flat_idx: np.ndarra
     tpl = cands.template
     allv = np.arange(len(tpl.vertices))
     pts = _pair_points(tpl, allv, cands.nodes[c], cands.heights[c], cands.yaws[y], config)
-    contact, pen, sem, on = _terms(ctx, pts, np.isin(allv, tpl.contact), tpl.action, True, config)
-    deepest = np.maximum(-ctx.scene.sdf.query(pts), 0.0).max(-1)
+    contact, pen, sem, on, deepest = _terms(ctx, pts, np.isin(allv, tpl.contact), tpl.action, True, config)
     valid = ((pen <= config.max_penetration_m) & (on >= _min_on_support(tpl.action, config))
              & (deepest <= config.max_depth_m))
     return _combine(contact, pen, sem, config), valid

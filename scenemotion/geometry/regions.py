@@ -6,8 +6,6 @@ gives the same bytes, so the region's sha256 keys its cache entries like any oth
 from __future__ import annotations
 
 import json
-import shutil
-import uuid
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +15,7 @@ from trimesh.remesh import subdivide_to_size
 from scenemotion.digest import sha256_file, sha256_json
 from scenemotion.errors import ConfigError
 from scenemotion.geometry.scene import LABELS_FORMAT, labels_path_for
+from scenemotion.io.atomic import atomic_folder
 from scenemotion.io.matterport import MPCAT40_TO_ROOM_LABEL, read_house, region_faces
 
 #: how far past its floor plan a region's faces reach (its walls, the jambs of its doorways)
@@ -71,19 +70,10 @@ def region_scene(house_mesh: str | Path, house_file: str | Path, region: int, sc
     remap = np.full(len(vertices), -1, np.int64)
     remap[used] = np.arange(len(used))
     part = trimesh.Trimesh(vertices[used], remap[faces[keep]], process=False)
-    staging = folder.with_name(f".{folder.name}.tmp-{uuid.uuid4().hex[:8]}")
-    staging.mkdir(parents=True)
-    try:
+    with atomic_folder(folder) as staging:  # another process may cut the same region first
         part.export(staging / target.name)
         if labels is not None:
             doc = {"format": LABELS_FORMAT, "element": "face", "names": {str(k): v for k, v in labels[1].items()},
                    "labels": labels[0][parent[keep]].tolist()}
             labels_path_for(staging / target.name).write_text(json.dumps(doc, separators=(",", ":")))
-        try:
-            staging.rename(folder)
-        except OSError:  # another process cut the same region first
-            pass
-    finally:
-        if staging.exists():
-            shutil.rmtree(staging, ignore_errors=True)
     return target

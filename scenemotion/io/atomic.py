@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import uuid
 from contextlib import contextmanager
 from pathlib import Path
@@ -32,6 +33,24 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+@contextmanager
+def atomic_folder(folder: str | Path) -> Iterator[Path]:
+    """Yield a staging folder beside `folder` to fill; on success it becomes `folder` in one rename (when
+    another process published the same folder first, its copy stays), and the staging folder never remains."""
+    folder = Path(folder)
+    staging = temp_name(folder)
+    staging.mkdir(parents=True)
+    try:
+        yield staging
+        try:
+            staging.rename(folder)
+        except OSError:  # another process published the same folder first
+            pass
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging, ignore_errors=True)
 
 
 def write_bytes_atomic(target: str | Path, data: bytes) -> None:

@@ -3,8 +3,6 @@ version into a scratch folder, with its `.labels.json` sidecar; local paths are 
 
 from __future__ import annotations
 
-import shutil
-import uuid
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +10,7 @@ import fsspec
 from fsspec.implementations.local import LocalFileSystem
 
 from scenemotion.digest import sha256_json
+from scenemotion.io.atomic import atomic_folder
 
 
 def _version_of(fs: fsspec.AbstractFileSystem, path: str) -> list[Any]:
@@ -34,18 +33,9 @@ def local_copy(uri: str | Path, scratch: str | Path) -> Path:
     target = folder / Path(path).name
     if not target.exists():
         folder.parent.mkdir(parents=True, exist_ok=True)
-        staging = folder.with_name(f".{folder.name}.tmp-{uuid.uuid4().hex[:8]}")
-        staging.mkdir()
-        try:
+        with atomic_folder(folder) as staging:  # another process may bring the same version first
             fs.get_file(path, str(staging / target.name))
             sidecar = path.rsplit(".", 1)[0] + ".labels.json"  # see geometry.scene.labels_path_for
             if fs.exists(sidecar):
                 fs.get_file(sidecar, str(staging / (target.stem + ".labels.json")))
-            try:
-                staging.rename(folder)
-            except OSError:  # another process brought the same version first
-                pass
-        finally:
-            if staging.exists():
-                shutil.rmtree(staging, ignore_errors=True)
     return target
