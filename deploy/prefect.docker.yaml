@@ -68,6 +68,7 @@ deployments:
     concurrency_limit: 1
     parameters:
       scenes: [data/scenes]
+      scene_root: data/scenes  # scenes outside it are refused (flows/scene_root.py)
       actions: ["sit,lie,stand"]
       samples: 1
       seed: 0
@@ -102,6 +103,7 @@ deployments:
     concurrency_limit: 1
     parameters:
       scenes: [data/scenes]
+      scene_root: data/scenes  # scenes outside it are refused (flows/scene_root.py)
       checkpoints: data/checkpoints
       actions: ["sit,lie,stand"]
       samples: 1

@@ -48,7 +48,9 @@ definitions:
         cpu_request: "1"
         memory_request: 2Gi
         env:
-          # the Prefect API as pods see it (in-cluster service of the prefect-server helm chart)
+          # the Prefect API as pods see it (in-cluster service of the prefect-server helm chart). The server
+          # listens beyond loopback, so it runs with PREFECT_SERVER_API_AUTH_STRING (a Secret); the worker's own
+          # PREFECT_API_AUTH_STRING (same Secret) is handed to every flow-run pod, so it is not repeated here.
           PREFECT_API_URL: http://prefect-server.prefect.svc.cluster.local:4200/api
           # the scheduler service of deploy/dask/kubernetes.yaml
           SCENEMOTION_DASK_ADDRESS: tcp://scenemotion-dask-scheduler.scenemotion.svc.cluster.local:8786
@@ -64,6 +66,7 @@ deployments:
     concurrency_limit: 1
     parameters:
       scenes: [data/scenes]
+      scene_root: data/scenes  # scenes outside it are refused (flows/scene_root.py)
       actions: ["sit,lie,stand"]
       samples: 1
       seed: 0
@@ -99,6 +102,7 @@ deployments:
     concurrency_limit: 1
     parameters:
       scenes: [data/scenes]
+      scene_root: data/scenes  # scenes outside it are refused (flows/scene_root.py)
       checkpoints: data/checkpoints
       actions: ["sit,lie,stand"]
       samples: 1

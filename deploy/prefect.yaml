@@ -16,6 +16,10 @@
 # LocalCluster of that many processes, default 2). The scene cache is the `cache` parameter, else the
 # worker's $SCENEMOTION_CACHE, else ~/.cache/scenemotion. Docker and Kubernetes variants of this
 # file: deploy/prefect.docker.yaml, deploy/prefect.k8s.yaml.
+#
+# Scene parameters are accepted only under the scene root: the worker's $SCENEMOTION_SCENE_ROOT, narrowed by
+# each deployment's `scene_root` parameter (flows/scene_root.py). A server reachable beyond this machine
+# runs with PREFECT_SERVER_API_AUTH_STRING and every worker with PREFECT_API_AUTH_STRING (deploy/README.md).
 
 name: scenemotion
 prefect-version: 3.9.1
@@ -42,6 +46,7 @@ deployments:
     concurrency_limit: 1
     parameters:
       scenes: [data/scenes]
+      scene_root: data/scenes  # scenes outside it are refused (flows/scene_root.py)
       actions: ["sit,lie,stand"]
       samples: 1
       seed: 0
@@ -79,6 +84,7 @@ deployments:
     concurrency_limit: 1
     parameters:
       scenes: [data/scenes]
+      scene_root: data/scenes  # scenes outside it are refused (flows/scene_root.py)
       checkpoints: data/checkpoints
       actions: ["sit,lie,stand"]
       samples: 1

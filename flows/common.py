@@ -15,6 +15,7 @@ from typing import Any, Sequence
 from prefect.runtime import flow_run
 from prefect.states import Completed, Failed, State
 
+from flows.scene_root import scenes_under_root
 from scenemotion.anchors.actions import ANCHOR_ACTIONS, check_actions
 from scenemotion.config import DEFAULT_POPULATE, PopulateConfig, with_overrides
 from scenemotion.errors import ConfigError
@@ -49,11 +50,16 @@ def populate_config(overrides: dict[str, Any] | None = None, checkpoints: str | 
 
 def collection_request(scenes: Sequence[str] | Sequence[SceneEntry], actions: Sequence[str] | str, samples: int,
                        seed: int, out: str, cache: str | None, config: PopulateConfig,
-                       up: str = "z") -> CollectionRequest:
+                       up: str = "z", scene_root: str | None = None) -> CollectionRequest:
     """The request of a collection run from flow parameters, checked before any room or cluster starts:
-    the scenes found, the sequences' actions known, at least one sample, every checkpoint's sha256."""
+    the scenes found (each under `scene_root` when one is given, `flows.scene_root`), the sequences'
+    actions known, at least one sample, every checkpoint's sha256."""
     given = [s for s in scenes if isinstance(s, SceneEntry)]
+    if scene_root:
+        scenes_under_root([s.path if isinstance(s, SceneEntry) else str(s) for s in scenes], scene_root)
     entries = given if len(given) == len(scenes) else discover_scenes([str(s) for s in scenes], up=up)
+    if scene_root:  # what folders, globs and manifests led to (a symlink inside the root, a manifest's entries)
+        scenes_under_root([e.path for e in entries], scene_root)
     sequences = parse_sequences(actions)
     if samples < 1:
         raise ConfigError(f"samples={samples}: ask for at least 1 sample per sequence")

@@ -16,6 +16,7 @@ from prefect.states import State
 
 from flows.common import collection_request, fan_out, final_state, populate_config
 from flows.runtime import dask_runner
+from flows.scene_root import configured_root
 from scenemotion.pipeline.dataset import dataset_version, write_manifest
 from scenemotion.pipeline.runner import with_scene_digest
 from tasks.common import fresh
@@ -29,9 +30,11 @@ def generate_dataset(root: str = "datasets", name: str = "scenemotion", scenes: 
                      rooms: int = 4, room_kinds: list[str] = ROOM_KINDS, room_seed: int = 0,  # noqa: B006
                      actions: list[str] = ["sit,lie,stand"], samples: int = 2, seed: int = 0,  # noqa: B006
                      cache: str | None = None, config: dict[str, Any] | None = None,
-                     checkpoints: str | None = None, up: str = "z") -> State:
-    """Populate `scenes` (or `rooms` new procedural rooms) into `<root>/<name>/<version>/` with a manifest."""
+                     checkpoints: str | None = None, up: str = "z", scene_root: str | None = None) -> State:
+    """Populate `scenes` (or `rooms` new procedural rooms) into `<root>/<name>/<version>/` with a manifest;
+    given scenes must lie under `scene_root` (or `$SCENEMOTION_SCENE_ROOT`) when one is set."""
     base = Path(root).resolve() / name
+    allowed = configured_root(scene_root) if scenes is not None else None  # rooms it makes itself are its own
     if scenes is None:
         kinds = [room_kinds[i % len(room_kinds)] for i in range(rooms)]
         futures = [fresh(make_room, base / "rooms" / f"{k}_{room_seed + i}.ply").submit(k, room_seed + i,
@@ -39,7 +42,7 @@ def generate_dataset(root: str = "datasets", name: str = "scenemotion", scenes: 
                    for i, k in enumerate(kinds)]
         scenes = [f.result() for f in futures]
     request = collection_request(scenes, actions, samples, seed, str(base), cache, populate_config(config, checkpoints),
-                                 up)
+                                 up, allowed)
     room_jobs = [with_scene_digest(r) for r in request.rooms()]  # each scene's sha256 once: version and stage keys
     inputs = {"scenes": [{"id": r.scene_id, "path": r.scene, "up": r.config.preprocess.up, "sha256": r.scene_sha256}
                          for r in room_jobs],

@@ -17,6 +17,7 @@ from prefect.states import State
 
 from flows.common import collection_request, fan_out, final_state, populate_config, read_summary
 from flows.runtime import ApiServer, dask_runner, run_on_dask
+from flows.scene_root import configured_root
 from scenemotion.io.atomic import write_json_atomic
 
 REPROCESS_FORMAT = "scenemotion.reprocess/1"
@@ -54,9 +55,12 @@ def reuse_report(summary: dict[str, Any], previous: dict[str, str], new: dict[st
 def reprocess_after_retraining(scenes: list[str], checkpoints: str,
                                actions: list[str] = ["sit,lie,stand"], samples: int = 1,  # noqa: B006
                                seed: int = 0, out: str = "out", cache: str | None = None,
-                               config: dict[str, Any] | None = None, up: str = "z") -> State:
-    """Repopulate `scenes` into `out` with the checkpoints in `checkpoints`, reusing every unaffected stage."""
-    request = collection_request(scenes, actions, samples, seed, out, cache, populate_config(config, checkpoints), up)
+                               config: dict[str, Any] | None = None, up: str = "z",
+                               scene_root: str | None = None) -> State:
+    """Repopulate `scenes` into `out` with the checkpoints in `checkpoints`, reusing every unaffected stage;
+    with a `scene_root` (or `$SCENEMOTION_SCENE_ROOT`) only scenes under it are accepted."""
+    request = collection_request(scenes, actions, samples, seed, out, cache, populate_config(config, checkpoints), up,
+                                 configured_root(scene_root))
     previous = recorded_checkpoints(Path(out))
     summary = fan_out(request)
     report = reuse_report(summary, previous, request.checkpoints)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
 import sys
 from pathlib import Path
 from typing import Any, Callable, Iterator, List, Optional
@@ -394,27 +395,52 @@ def collection_command(
     no_glb: bool = typer.Option(False, "--no-glb", help="Skip motion.glb."),
     keep_server: bool = typer.Option(False, "--keep-server", help="Leave a Prefect server this command started "
                                      "running (its UI stays up; the next run reuses it)."),
+    server_host: str = typer.Option("127.0.0.1", "--server-host", help="Host the Prefect server this command "
+                                    "starts listens on; beyond loopback (0.0.0.0) it needs "
+                                    "PREFECT_SERVER_API_AUTH_STRING=user:password."),
+    dask_tls_ca: Path = typer.Option(None, "--dask-tls-ca", help="CA file of a TLS scheduler (tls://…); with "
+                                     "--dask-tls-cert/--dask-tls-key (or DASK_DISTRIBUTED__COMM__TLS__*)."),
+    dask_tls_cert: Path = typer.Option(None, "--dask-tls-cert", help="This client's TLS certificate (PEM)."),
+    dask_tls_key: Path = typer.Option(None, "--dask-tls-key", help="This client's TLS private key (PEM)."),
     seal_holes: float = SEAL_OPTION,
 ) -> None:
-    """Populate many rooms on Dask workers, one room per unit of work, cached and resumable (Prefect)."""
-    from scenemotion.ids import STAGES as STAGE_ORDER
+    """Populate many rooms on Dask workers, one room per unit of work, cached and resumable (Prefect).
 
+    Exit codes: 0 every room ok; 1 some room failed (see collection.json); 2 bad arguments or an unreachable
+    cluster / server (one line, nothing started); 128+N stopped by signal N (SIGTERM 143, SIGINT 130)."""
     with _orchestration():
-        from flows.collection import run_collection
+        from flows.collection import check_collection, run_collection
+        from flows.runtime import dask_security, run_stoppable, server_auth
     overrides = {"optimize": not no_optimize, "preview": not no_preview, "glb": not no_glb,
                  **({"preprocess": {"seal_holes_m": seal_holes}} if seal_holes != DEFAULT_PREPROCESS.seal_holes_m
                     else {})}
-    state, summary = run_collection(scenes, actions, samples, seed, str(out), cache, workers,
-                                    dask_address, overrides, str(checkpoints) if checkpoints else None, _up_axis(up),
-                                    keep_server, on_server=lambda s: console.print(f"Prefect UI {s.ui}"))
+    ckpt = str(checkpoints) if checkpoints else None
+    args = (scenes, actions, samples, seed, str(out), cache, workers, dask_address, overrides, ckpt, _up_axis(up))
+    check_collection(*args)  # argument errors: one line, exit 2, before any server or cluster starts
+    if not os.environ.get("PREFECT_API_URL"):
+        server_auth(server_host)  # a server it would start beyond loopback needs a login
+    security = dask_security(*(str(p) if p else None for p in (dask_tls_ca, dask_tls_cert, dask_tls_key)))
+    state, summary = run_stoppable(lambda: run_collection(
+        *args, keep_server=keep_server, on_server=lambda s: console.print(f"Prefect UI {s.ui}"),
+        security=security, server_host=server_host))
+    _print_collection(state, summary, out)
+    if not state.is_completed():
+        raise typer.Exit(1)
+
+
+def _print_collection(state: Any, summary: dict[str, Any], out: Path) -> None:
+    """Stage counts, failed rooms and the files of a collection run (only when this run wrote them)."""
+    from scenemotion.ids import STAGES as STAGE_ORDER
+
     stages = summary.get("stages", {})
     for stage in sorted(stages, key=lambda st: STAGE_ORDER.index(st) if st in STAGE_ORDER else len(STAGE_ORDER)):
         console.print(f"{stage:<13} {stages[stage]['computed']} computed, {stages[stage]['cached']} cached")
     for scene_id, error in summary.get("failures", {}).items():
         err_console.print(f"[bold red]failed:[/] {scene_id}: {error}")
-    console.print(f"report     {out / 'report.json'}\nsummary    {out / 'collection.json'}\n{state.message}")
-    if not state.is_completed():
-        raise typer.Exit(1)
+    if summary.get("flow_run_id"):  # this run's summary: it wrote both files
+        console.print(f"report     {out / 'report.json'}\nsummary    {out / 'collection.json'}")
+    if state.message:
+        console.print(state.message)
 
 
 @contextlib.contextmanager

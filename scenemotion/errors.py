@@ -9,10 +9,23 @@ from __future__ import annotations
 from pathlib import Path
 
 
+def _rebuild_error(cls: type, message: str, state: dict) -> "ScenemotionError":
+    """An error unpickled without calling its constructor (whose arguments differ from `args`)."""
+    error = cls.__new__(cls)
+    Exception.__init__(error, message)
+    error.__dict__.update(state)
+    return error
+
+
 class ScenemotionError(Exception):
     """Base class: a problem with the user's input or environment, not a bug in scenemotion."""
 
     exit_code: int = 2
+
+    def __reduce__(self) -> tuple:
+        # Errors cross process boundaries (Dask workers, Prefect task results); the default pickling
+        # would call __init__ with the formatted message alone and fail for multi-argument errors.
+        return (_rebuild_error, (type(self), str(self), dict(self.__dict__)))
 
 
 class InputFileError(ScenemotionError):

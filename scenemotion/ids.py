@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import re
+import unicodedata
 from pathlib import Path
 from typing import Any, Protocol, Sequence
 
@@ -26,8 +27,10 @@ STAGE_VERSIONS = {"preprocess": 2, "anchors": 1, "planning": 1, "completion": 1,
 
 
 def scene_id_of(scene: str | Path) -> str:
-    """Folder-safe id of a scene file: its stem, with anything but letters, digits, `-_.` replaced."""
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(scene).stem) or "scene"
+    """Folder-safe id of a scene file: its stem (NFC), keeping letters and digits of any script and `-_.`,
+    anything else replaced by `_`; never empty, never hidden (`日本.ply` → `日本`, `my room.ply` → `my_room`)."""
+    stem = unicodedata.normalize("NFC", Path(scene).stem)
+    return re.sub(r"[^\w.-]+", "_", stem).lstrip(".") or "scene"
 
 
 def sequence_id(actions: Sequence[str], seed: int) -> str:

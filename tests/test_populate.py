@@ -146,6 +146,54 @@ def test_a_failed_stage_leaves_no_partial_sample_and_keeps_old_outputs(run, conf
     assert not [p for p in folder.parent.iterdir() if p.name.startswith(".")]  # no staging folders left
     report = json.loads((folder.parent / "report.json").read_text())
     assert report["status"] == "failed" and "disk full" in report["error"]  # the rerun failed, and says so
+    # ... and still lists the earlier run's samples, whose folders and frame rows are kept: they agree
+    assert report["samples_from_earlier_run"] is True
+    _assert_report_frames_and_folders_agree(out, "apartment_0", "sit-lie-stand_seed7", {0, 1})
+
+
+def _assert_report_frames_and_folders_agree(out: Path, scene_id: str, sequence_id: str, expected: set) -> None:
+    seq = out / scene_id / sequence_id
+    listed = {s["sample"] for s in json.loads((seq / "report.json").read_text())["samples"]}
+    merged = {s["sample"] for s in json.loads((out / "report.json").read_text())["scenes"][scene_id]["samples"]
+              if s["sequence_id"] == sequence_id}
+    folders = {int(p.name.split("_")[1]) for p in seq.glob("sample_*")}
+    rows = set(ds.dataset(out / "frames" / f"scene={scene_id}" / f"{sequence_id}.parquet", format="parquet")
+               .to_table(columns=["sample"]).column("sample").to_pylist())
+    assert listed == merged == folders == rows == expected
+
+
+def test_a_rerun_with_fewer_samples_replaces_the_sequence_whole_and_clears_killed_staging(run, config, models,
+                                                                                          tmp_path) -> None:
+    import os
+    _, first_out, cache = run
+    out = shutil.copytree(first_out, tmp_path / "out")
+    seq = out / "apartment_0" / "sit-lie-stand_seed7"
+    # what a SIGKILL during the write phase leaves: a staging sample folder and a temporary report, both old
+    dead = seq / ".sample_0.tmp-deadbeef"
+    dead.mkdir()
+    (dead / "motion.npz").write_bytes(b"half")
+    tmp_report = seq / ".report.json.tmp-0123456789ab"
+    tmp_report.write_text("{")
+    for p in (dead / "motion.npz", dead, tmp_report):
+        os.utime(p, (1e9, 1e9))
+    populate(ROOM, ACTIONS, 1, 7, config.replace(glb=False, preview=False), out=out, cache_root=str(cache),
+             models=models)
+    assert not dead.exists() and not tmp_report.exists()
+    assert not [p for p in seq.iterdir() if p.name.startswith(".")]
+    _assert_report_frames_and_folders_agree(out, "apartment_0", "sit-lie-stand_seed7", {0})
+
+
+def test_another_scene_with_the_same_id_never_replaces_the_first(run, config, models, tmp_path) -> None:
+    from scenemotion.errors import ConfigError
+    _, first_out, _ = run
+    out = shutil.copytree(first_out, tmp_path / "out")
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    other = tmp_path / "elsewhere" / "apartment_0.ply"  # another file whose name gives the same scene id
+    other.parent.mkdir()
+    shutil.copy(ROOM, other)
+    with pytest.raises(ConfigError, match=r"already holds the outputs of .*apartment_0\.ply.*same scene id"):
+        populate(other, ACTIONS, 1, 7, config, out=out, models=models)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
 def test_bad_input_is_reported_as_failed_with_the_error(config, models, tmp_path) -> None:

@@ -47,6 +47,12 @@ spec:
             - --dashboard
             - --dashboard-address
             - "8788"
+          # The Prefect server has a login (deploy/README.md, "A server beyond this machine"): add, from the
+          # Secret that holds it,
+          #   - name: PREFECT_API_AUTH_STRING
+          #     valueFrom: {secretKeyRef: {name: prefect-auth, key: auth-string}}
+          # The scheduler is a ClusterIP service (plain tcp:// inside the cluster); exposed beyond it, run
+          # scheduler and workers with --protocol tls --tls-ca-file/--tls-cert/--tls-key (mounted Secrets).
           env:
             - name: PREFECT_API_URL
               value: http://prefect-server.prefect.svc.cluster.local:4200/api

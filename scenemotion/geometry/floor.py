@@ -22,6 +22,7 @@ from scipy import ndimage
 from scenemotion.config import PreprocessConfig
 from scenemotion.errors import NoFloorError
 from scenemotion.geometry.sdf import GridSpec, SDFGrid, raycasting_scene
+from scenemotion.geometry.up_axis import check_up_axis
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +31,10 @@ _UP_COS = 0.95
 #: the floor must cover at least this much area
 MIN_FLOOR_AREA_M2 = 1.0
 _BIN_M = 0.02
+#: the floor lies near the bottom of the scene: at most this far above its lowest point, or this fraction
+#: of its height (noise and fixtures below a scan's floor, terrain under a house)
+FLOOR_NEAR_BOTTOM_M = 0.5
+FLOOR_NEAR_BOTTOM_FRACTION = 0.25
 
 
 @dataclass(frozen=True)
@@ -100,6 +105,11 @@ def detect_floor_z(vertices: np.ndarray, faces: np.ndarray, path: str | Path = "
             raise NoFloorError(path, "no horizontal surface", "is the up axis right (try --up y)?")
         raise NoFloorError(path, f"no horizontal surface of at least {MIN_FLOOR_AREA_M2:g} m² faces up "
                            f"(largest: {largest:.2f} m²)", "is the up axis right (try --up y)?")
+    bottom, height = float(tri[:, :, 2].min()), float(np.ptp(tri[:, :, 2]))
+    if floor_z - bottom > max(FLOOR_NEAR_BOTTOM_M, FLOOR_NEAR_BOTTOM_FRACTION * height):
+        raise NoFloorError(path, f"the lowest upward surface of at least {MIN_FLOOR_AREA_M2:g} m² is at "
+                           f"{floor_z:.2f} m, {floor_z - bottom:.2f} m above the bottom of the scene (wall or "
+                           "furniture tops, not a floor)", "add the floor to the mesh, or check the up axis (--up y)")
     return floor_z
 
 
@@ -151,8 +161,10 @@ def fill_small_gaps(ground: np.ndarray, gap_m: float, cell_m: float) -> np.ndarr
 
 def floor_surfaces(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec, config: PreprocessConfig,
                    scene: o3d.t.geometry.RaycastingScene, path: str | Path = "<scene>") -> FloorSurfaces:
-    """Floor level, ground and surface height maps and the scanned footprint on the grid's (x, y) samples."""
+    """Floor level, ground and surface height maps and the scanned footprint on the grid's (x, y) samples;
+    a scene whose furniture stands on a wall (read with the wrong up axis) is refused first."""
     floor_z = detect_floor_z(vertices, faces, path)
+    check_up_axis(vertices, faces, floor_z, config.up, path)
     xs, ys, zs = spec.axis(0), spec.axis(1), spec.axis(2)
     ground = cast_down(scene, xs, ys, floor_z + config.step_m)
     ground = np.where(np.abs(ground - floor_z) <= config.floor_tolerance_m, ground, np.nan).astype(np.float32)

@@ -81,8 +81,7 @@ def y_up_to_z_up(vertices: np.ndarray) -> np.ndarray:
 def load_scene(path: str | Path, up: UpAxis = "z") -> Scene:
     """Read and validate a scene mesh, rotating y-up input to z-up, with its optional sidecar."""
     path = Path(path)
-    if not path.is_file():
-        raise SceneNotFoundError(path, "no such file", "check the path")
+    _check_is_mesh_file(path)
     if path.suffix.lower() not in SUPPORTED_SUFFIXES:
         raise UnreadableSceneError(
             path, f"unsupported format {path.suffix!r}", f"convert it to one of {', '.join(SUPPORTED_SUFFIXES)}"
@@ -96,11 +95,21 @@ def load_scene(path: str | Path, up: UpAxis = "z") -> Scene:
     return Scene(path=path, vertices=vertices, faces=faces, digest=scene_digest(path), semantics=semantics)
 
 
+def _check_is_mesh_file(path: Path) -> None:
+    """Raise a SceneError naming `path` unless it is a non-empty regular file."""
+    if path.is_dir():
+        raise SceneNotFoundError(path, "is a directory, not a mesh file",
+                                 "give one mesh file (PLY/OBJ/GLB/OFF), or use `scenemotion collection` for a folder")
+    if not path.is_file():
+        raise SceneNotFoundError(path, "no such file", "check the path")
+    if path.stat().st_size == 0:
+        raise EmptySceneError(path, "the file is empty (0 bytes)", "export the scene again (was the copy interrupted?)")
+
+
 def scene_digest(path: str | Path) -> str:
     """sha256 over the mesh file's bytes and, when present, its semantics sidecar's bytes."""
     path = Path(path)
-    if not path.is_file():
-        raise SceneNotFoundError(path, "no such file", "check the path")
+    _check_is_mesh_file(path)
     sidecar = labels_path_for(path)
     return sha256_files([path, sidecar] if sidecar.is_file() else [path])
 
@@ -133,6 +142,9 @@ def _validate_geometry(path: Path, vertices: np.ndarray, faces: np.ndarray, up: 
     used = vertices[np.unique(faces)]
     extent = used.max(0) - used.min(0)
     largest = float(extent.max())
+    if (extent < 1e-6).sum() >= 2:
+        raise SceneScaleError(path, "every triangle collapses onto one point or line (degenerate mesh)",
+                              "repair or re-export the mesh")
     if largest < MIN_EXTENT_M:
         raise SceneScaleError(path, f"the scene is only {largest:.3g} m across",
                               "it is probably not in metres (millimetres? centimetres?): rescale it to metres")

@@ -53,6 +53,32 @@ def atomic_folder(folder: str | Path) -> Iterator[Path]:
             shutil.rmtree(staging, ignore_errors=True)
 
 
+def remove_stale_temps(folder: str | Path, before: float) -> list[Path]:
+    """Remove the staging entries (`.<name>.tmp-*`, `.<name>.old-*`) in `folder` last changed before `before`
+    (a time.time()): what a killed writer left behind. Returns what was removed.
+
+    Call it only where this process is the one writer (one writer per sequence folder): a concurrent writer's
+    staging that is older than `before` would be removed under it."""
+    removed = []
+    folder = Path(folder)
+    if not folder.is_dir():
+        return removed
+    for entry in folder.iterdir():
+        if not entry.name.startswith(".") or not (".tmp-" in entry.name or ".old-" in entry.name):
+            continue
+        try:
+            if entry.lstat().st_mtime >= before:
+                continue
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
+            removed.append(entry)
+        except FileNotFoundError:  # its writer finished (renamed it) meanwhile
+            continue
+    return removed
+
+
 def write_bytes_atomic(target: str | Path, data: bytes) -> None:
     with atomic_path(target) as tmp:
         tmp.write_bytes(data)

@@ -9,35 +9,37 @@
 
 (the two reports: `scenemotion.pipeline.report`).
 A sample folder is assembled under a temporary name and renamed into place when complete, so a
-failure leaves no partial sample; a rerun replaces the folder whole.
+failure leaves no partial sample; a rerun replaces the folder whole, and removes the staging entries a
+killed run left in the sequence's folders (one writer per sequence folder at a time).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 import shutil
+import time
 import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
-import pyarrow as pa
 import trimesh
 
 from scenemotion.body.base import BodyModel
 from scenemotion.config import PopulateConfig
 from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.geometry.scene import load_scene
-from scenemotion.io.atomic import atomic_path
+from scenemotion.io.atomic import remove_stale_temps
 from scenemotion.io.npz import write_npz
-from scenemotion.io.tensors import json_metadata, tensor_array, write_parquet
+from scenemotion.pipeline.frame_table import frames_file, write_frames
 
 if TYPE_CHECKING:  # annotations only
     from scenemotion.pipeline.results import SampleResult
 
-#: per-frame quality columns of the frame table (`pipeline.quality.frame_measures`)
-QUALITY_COLUMNS = ("non_collision", "penetration_m", "outside_room")
+log = logging.getLogger(__name__)
+
 MOTION_KEYS = ("fps", "transl", "global_orient", "pose", "joints", "joint_names", "actions", "anchor_frames", "path",
                "body_model")
 
@@ -66,41 +68,6 @@ def write_sample_folder(folder: Path, writers: Sequence[Callable[[Path], Any]]) 
         shutil.rmtree(stage, ignore_errors=True)
         raise
     return folder
-
-
-def frames_file(out: Path, scene_id: str, sequence_id: str) -> Path:
-    return Path(out) / "frames" / f"scene={scene_id}" / f"{sequence_id}.parquet"
-
-
-def write_frames(out: Path, scene_id: str, sequence_id: str, samples: Sequence[dict[str, np.ndarray]],
-                 meta: dict[str, Any]) -> Path:
-    """One parquet row per frame of every sample: sample, frame, action, transl, global_orient, pose, joints,
-    and each frame's quality (`non_collision`, `penetration_m`, `outside_room`) when the samples have it."""
-    tensors = ("transl", "global_orient", "pose", "joints")
-    quality = [q for q in QUALITY_COLUMNS if all(q in s for s in samples)]
-    cols: dict[str, list] = {k: [] for k in ("sample", "frame", "action", *tensors, *quality)}
-    for s in samples:
-        t = len(s["transl"])
-        cols["sample"].append(np.full(t, int(s["sample"]), np.int32))
-        cols["frame"].append(np.arange(t, dtype=np.int32))
-        cols["action"].append(np.asarray(s["frame_actions"]).astype(str))
-        for k in tensors:
-            cols[k].append(np.asarray(s[k], np.float32))
-        for k in quality:
-            cols[k].append(np.asarray(s[k]))
-    n = int(sum(len(a) for a in cols["frame"]))
-    table = pa.table({
-        "sequence_id": pa.array([sequence_id] * n, pa.string()),
-        "sample": pa.array(np.concatenate(cols["sample"])),
-        "frame": pa.array(np.concatenate(cols["frame"])),
-        "action": pa.array(np.concatenate(cols["action"]), pa.string()),
-        **{k: tensor_array(np.concatenate(cols[k])) for k in tensors},
-        **{k: pa.array(np.concatenate(cols[k])) for k in quality},
-    }).replace_schema_metadata(json_metadata(meta))
-    path = frames_file(out, scene_id, sequence_id)
-    with atomic_path(path) as tmp:
-        write_parquet(table, str(tmp))
-    return path
 
 
 def motion_arrays(result: SampleResult, body: BodyModel, export_vertices: bool) -> dict[str, np.ndarray]:
@@ -151,11 +118,16 @@ def write_outputs(out: Path, scene_file: Path, scene_id: str, sequence_id: str, 
         sc = load_scene(scene_file, config.preprocess.up)
         mesh = trimesh.Trimesh(sc.vertices, sc.faces, process=False)
     folder = sequence_folder(out, scene_id, sequence_id)
+    started = time.time()
+    for stale in (folder, frames_file(out, scene_id, sequence_id).parent):
+        for entry in remove_stale_temps(stale, before=started):
+            log.info("removed %s, left behind by a killed run", entry)
     written = []
     for r in samples:
         title = f"{scene_id}: {', '.join(actions)} (sample {r.index}, seed {seed})"
         f = write_sample_folder(folder / f"sample_{r.index}", _writers(r, pre, config, body, mesh, title))
         written.append(dataclasses.replace(r, folder=f))
+    _remove_unlisted_samples(folder, {r.folder.name for r in written if r.folder is not None})
     write_frames(out, scene_id, sequence_id, [{"sample": r.index, "transl": r.final.transl,
                                                "global_orient": r.final.global_orient, "pose": r.final.pose,
                                                "joints": r.joints, "frame_actions": r.completed.frame_actions,
@@ -164,3 +136,11 @@ def write_outputs(out: Path, scene_file: Path, scene_id: str, sequence_id: str, 
                  {"fps": config.completion.fps, "body_model": f"{body.name}/{body.topology}",
                   "joint_names": list(body.joint_names), "scene_id": scene_id, "actions": list(actions)})
     return written
+
+
+def _remove_unlisted_samples(folder: Path, kept: set[str]) -> None:
+    """Remove the `sample_<k>` folders of an earlier run that this run did not make (it asked for fewer
+    samples, or they failed this time): a sequence's folders, frame rows and report are always one run's."""
+    for old in sorted(folder.glob("sample_*")):
+        if old.is_dir() and old.name not in kept:
+            shutil.rmtree(old, ignore_errors=True)

@@ -20,7 +20,7 @@ from scenemotion.errors import ConfigError, ScenemotionError
 from scenemotion.ids import scene_id_of
 from scenemotion.pipeline.context import SampleCallback
 from scenemotion.pipeline.models import PipelineModels, load_pipeline_models
-from scenemotion.pipeline.report import record_failure
+from scenemotion.pipeline.report import record_failure, scenes_recorded
 from scenemotion.pipeline.request import RoomJob
 from scenemotion.pipeline.results import PopulateResult
 from scenemotion.pipeline.runner import InProcess, run_room
@@ -45,6 +45,8 @@ def populate(scene: str | Path, actions: Sequence[str], n_samples: int = 1, seed
     if not actions:
         raise ConfigError("populate: no actions given; pass e.g. --actions sit,lie,stand")
     scene = Path(scene)
+    if out is not None:
+        _check_scene_id_free(Path(out), scene)
     t0 = time.perf_counter()
     room = RoomJob.build(scene, scene_id_of(scene), [actions], n_samples, seed, config, {},
                          out=str(out) if out is not None else None,
@@ -67,3 +69,22 @@ def populate(scene: str | Path, actions: Sequence[str], n_samples: int = 1, seed
     return PopulateResult(scene_id=room.scene_id, sequence_id=job.sequence_id, actions=actions, seed=int(seed),
                           samples=ctx.samples, report=ctx.report, failures=dict(ctx.failures),
                           out=Path(out) if out is not None else None, scene=ctx.scene_)
+
+
+def _check_scene_id_free(out: Path, scene: Path) -> None:
+    """Raise ConfigError when `<out>/<scene id>/` already holds the outputs of another scene file (two files
+    whose names give one id, `a/room.ply` and `b/room.ply`): a second scene never replaces the first."""
+    sid = scene_id_of(scene)
+    others = {s for s in scenes_recorded(out, sid) if _another_file(s, scene)}
+    if others:
+        raise ConfigError(f"{out / sid}: already holds the outputs of {sorted(others)[0]}, and {scene} has the same "
+                          f"scene id {sid!r}; populate it into another --out, or rename it")
+
+
+def _another_file(recorded: str, scene: Path) -> bool:
+    """Whether the recorded scene is certainly another file than `scene` (a relative path that does not exist
+    from here cannot be told apart, so it is not)."""
+    if "://" in recorded:
+        return True
+    other = Path(recorded)
+    return other.exists() and scene.exists() and not other.samefile(scene)

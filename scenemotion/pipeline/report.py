@@ -55,10 +55,16 @@ def ok_entry(job: SequenceJob, digests: dict[str, Any], timings: dict[str, float
             "stage_keys": dict(job.keys)}
 
 
-def failed_entry(job: SequenceJob, exc: BaseException | str) -> dict[str, Any]:
-    """This sequence's entry of report.json when a stage raised `exc` (or died with the message `exc`)."""
+def failed_entry(job: SequenceJob, exc: BaseException | str,
+                 kept: Sequence[dict[str, Any]] = ()) -> dict[str, Any]:
+    """This sequence's entry of report.json when a stage raised `exc` (or died with the message `exc`);
+    `kept`: the samples of an earlier run still on disk (folders and frame rows), listed so that the report
+    and the frame table agree."""
     error = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
-    return {**sequence_base(job), "status": "failed", "error": error, "samples": []}
+    entry = {**sequence_base(job), "status": "failed", "error": error, "samples": list(kept)}
+    if kept:
+        entry["samples_from_earlier_run"] = True
+    return entry
 
 
 def write_sequence_report(job: SequenceJob, entry: dict[str, Any], merge: bool = True) -> Path:
@@ -75,14 +81,22 @@ def write_sequence_report(job: SequenceJob, entry: dict[str, Any], merge: bool =
 
 
 def record_failure(job: SequenceJob, exc: BaseException | str, merge: bool) -> None:
-    """The sequence's report says "failed" with the error; its earlier outputs, if any, are kept as they are.
+    """The sequence's report says "failed" with the error; its earlier outputs, if any, are kept as they are
+    and stay listed in the report (marked `samples_from_earlier_run`), so report and frame table agree.
     Nothing is raised when the report itself cannot be written (the caller holds the error)."""
     if job.out is None:
         return
     try:
-        write_sequence_report(job, failed_entry(job, exc), merge=merge)
+        write_sequence_report(job, failed_entry(job, exc, _samples_on_disk(job)), merge=merge)
     except Exception:  # noqa: BLE001 — the outcome still carries the error; the report cannot be written
         pass
+
+
+def _samples_on_disk(job: SequenceJob) -> list[dict[str, Any]]:
+    """The samples of the sequence's previous report whose folders still exist."""
+    previous = read_sequence_report(job) or {}
+    out = Path(str(job.out))
+    return [s for s in previous.get("samples", []) if s.get("folder") and (out / s["folder"]).is_dir()]
 
 
 def read_sequence_report(job: SequenceJob) -> dict[str, Any] | None:
@@ -91,6 +105,19 @@ def read_sequence_report(job: SequenceJob) -> dict[str, Any] | None:
         return json.loads(report_path(job).read_text())
     except (OSError, json.JSONDecodeError):
         return None
+
+
+def scenes_recorded(out: str | Path, scene_id: str) -> set[str]:
+    """The scene paths that the sequence reports under `<out>/<scene_id>/` were made from (empty: none)."""
+    found = set()
+    for path in sorted(Path(out, scene_id).glob("*/report.json")):
+        try:
+            rep = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if rep.get("format") == REPORT_FORMAT and isinstance(rep.get("scene"), str):
+            found.add(rep["scene"])
+    return found
 
 
 def merge_reports(out: Path) -> dict[str, Any]:

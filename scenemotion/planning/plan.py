@@ -9,6 +9,7 @@ cell, or from the noise baselines of the paper's Table 2. Paths come out as metr
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +30,8 @@ from scenemotion.planning.astar import GridSearch
 from scenemotion.planning.mapper import NeuralMapper, load_mapper
 from scenemotion.planning.smoothing import resample, smooth_on_walkable
 from scenemotion.threads import single_thread
+
+log = logging.getLogger(__name__)
 
 Method = Literal["neural", "standard", "random", "shared"]
 METHODS: tuple[str, ...] = ("neural", "standard", "random", "shared")
@@ -55,6 +58,17 @@ class PlannedPath:
     seed: int
     #: least SDF along the body cylinder's axis over the walkable samples (≥ the body radius: collision-free)
     min_clearance_m: float = float("nan")
+    #: the start and goal asked for; they differ from the path's ends when a standing end (no yaw) was not
+    #: walkable (inside furniture, against a wall) and the path stops at the nearest walkable cell instead
+    requested: tuple[tuple[float, float], tuple[float, float]] | None = None
+
+    @property
+    def moved_m(self) -> tuple[float, float]:
+        """How far the path's start and goal lie from those asked for (0 for ends that were kept)."""
+        if self.requested is None:
+            return 0.0, 0.0
+        return (float(np.linalg.norm(self.xy[0] - self.requested[0])),
+                float(np.linalg.norm(self.xy[-1] - self.requested[1])))
 
     @property
     def points(self) -> np.ndarray:
@@ -212,6 +226,11 @@ class Planner:
             raise ConfigError(f"n_paths={n_paths}: must be >= 1")
         s_xy, g_xy = np.asarray(start, float)[:2], np.asarray(goal, float)[:2]
         s_name, g_name = _fmt(s_xy), _fmt(g_xy)
+        requested = ((float(s_xy[0]), float(s_xy[1])), (float(g_xy[0]), float(g_xy[1])))
+        if start_yaw is None:
+            s_xy = self._standing_end(s_xy, "start", s_name, g_name)
+        if goal_yaw is None:
+            g_xy = self._standing_end(g_xy, "goal", s_name, g_name)
         s_cell, s_off = self.snap(s_xy, start_yaw, self.shared_component(s_xy, start_yaw, g_xy, goal_yaw),
                                   "start", s_name, g_name)
         comp = int(self.labels[s_cell[0], s_cell[1]])
@@ -225,8 +244,31 @@ class Planner:
             cells, cost = self.search.search(tuple(s_cell), tuple(g_cell), m, self.config.lam)
             if cells is None:  # not expected once the components agree
                 raise UnreachableError(s_name, g_name, "A* found no route")
-            out.append(self._polyline(cells, cost, s_xy, g_xy, s_off, g_off, method, seed))
+            out.append(dataclasses.replace(self._polyline(cells, cost, s_xy, g_xy, s_off, g_off, method, seed),
+                                           requested=requested))
         return out
+
+    def _standing_end(self, xy: np.ndarray, name: str, start: str, goal: str) -> np.ndarray:
+        """A path end where a person stands (no anchor yaw): `xy` itself when its cell is walkable, else the
+        centre of the nearest walkable cell within `snap_max_m` (a point inside a bed or against a wall is
+        not walked into through the furniture: the path stops beside it, and says so)."""
+        ij = self.floor.cell_of(xy)
+        nx, ny = self.walkable.shape
+        if 0 <= ij[0] < nx and 0 <= ij[1] < ny and self.walkable[ij[0], ij[1]]:
+            return xy
+        cells = np.argwhere(self.walkable)
+        if not len(cells):
+            raise UnreachableError(start, goal, "the scene has no walkable cell")
+        centres = self.floor.center_of(cells)
+        dist = np.linalg.norm(centres - xy, axis=1)
+        best = int(np.argmin(dist))
+        if dist[best] > self.config.snap_max_m:
+            raise UnreachableError(start, goal, f"the {name} has no walkable cell within {self.config.snap_max_m:g} m")
+        moved = centres[best]
+        log.warning("the %s %s is not walkable (inside furniture, a wall or off the floor): the paths %s at the "
+                    "nearest walkable cell %s, %.2f m away", name, _fmt(xy), "start" if name == "start" else "end",
+                    _fmt(moved), dist[best])
+        return moved
 
     def plan_through(self, points_xy: np.ndarray, yaws: np.ndarray, seed: int,
                      method: str = "neural") -> list[PlannedPath]:
@@ -314,6 +356,17 @@ def save_paths(paths: Sequence[PlannedPath], out: str | os.PathLike, meta: dict 
     write_json_atomic(js, {"meta": meta or {}, "paths": [
         {"method": p.method, "seed": p.seed, "length_m": round(p.length_m, 4), "cost": round(p.cost, 4),
          "min_clearance_m": round(p.min_clearance_m, 4) if np.isfinite(p.min_clearance_m) else None,
-         "samples": len(p.xy), "start": p.xy[0].round(4).tolist(), "goal": p.xy[-1].round(4).tolist()}
+         "samples": len(p.xy), "start": p.xy[0].round(4).tolist(), "goal": p.xy[-1].round(4).tolist(),
+         **_moved_ends(p)}
         for p in paths]})
     return npz, js
+
+
+def _moved_ends(path: PlannedPath) -> dict[str, object]:
+    """paths.json fields for ends moved off unwalkable points: what was asked for and how far it lies."""
+    fields: dict[str, object] = {}
+    for which, asked, moved in zip(("start", "goal"), path.requested or ((), ()), path.moved_m):
+        if moved > 1e-6:
+            fields[f"requested_{which}"] = [round(float(v), 4) for v in asked]
+            fields[f"{which}_moved_m"] = round(moved, 4)
+    return fields
