@@ -122,6 +122,7 @@ def test_the_same_seed_reproduces_every_file_byte_for_byte(run, config, models, 
         assert (out / p).read_bytes() == (tmp_path / p).read_bytes(), p
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_another_seed_gives_other_people(run, config, models, tmp_path) -> None:
     result, _, cache = run
     other = populate(ROOM, ACTIONS, 1, 8, config, cache_root=str(cache), models=models)

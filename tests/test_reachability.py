@@ -56,6 +56,7 @@ def _inside_box(xy: np.ndarray, center=SEALED, half: float = 0.55) -> np.ndarray
     return (np.abs(np.asarray(xy)[..., 0] - center[0]) < half) & (np.abs(np.asarray(xy)[..., 1] - center[1]) < half)
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_a_chair_sealed_in_walls_is_no_candidate_and_no_path_goes_through_a_wall(rooms, models) -> None:
     both, _, cache = rooms
     for seed in range(3):
@@ -90,6 +91,7 @@ def living(tmp_path_factory):
     return files, d / "cache"
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_a_target_restricts_the_anchor_to_that_furniture(living, models) -> None:
     files, cache = living
     layout = load_furniture(files.furniture)
