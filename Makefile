@@ -3,7 +3,7 @@
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
-STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml constraints.txt scripts/ensure_system_packages.sh | sha256sum | cut -c1-16)
+STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml constraints.txt scripts/ensure_system_packages.sh package-lock.json | sha256sum | cut -c1-16)
 CACHE  ?= .cache
 OUT    ?= out
 
@@ -17,13 +17,17 @@ $(STAMP):
 	@bash scripts/ensure_system_packages.sh
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	@$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[test,orchestration]'
+	@# the Khronos glTF validator (package.json) for the export tests, in .venv/node; its test skips without it
+	@if command -v npm >/dev/null; then mkdir -p $(VENV)/node && cp package.json package-lock.json $(VENV)/node/ \
+		&& npm ci --prefix $(VENV)/node --no-audit --no-fund --loglevel=error; \
+	else echo "npm not found: the glTF validator is not installed (its test is skipped)"; fi
 	@rm -f $(VENV)/.installed-*
 	@touch $@
 
 # the whole pipeline on a shipped sample room with the shipped checkpoints: 2 people doing sit, lie, stand
 demo: setup
 	$(VENV)/bin/scenemotion populate data/scenes/apartment_0.ply --actions sit,lie,stand --samples 2 --seed 0 --out $(OUT) --cache $(CACHE)
-	@echo "outputs: $(OUT)/apartment_0/sit-lie-stand_seed0/sample_*/{motion.npz,preview.png,motion.glb}, $(OUT)/report.json, $(OUT)/frames/"
+	@echo "outputs: $(OUT)/apartment_0/sit-lie-stand_seed0/sample_*/{motion.npz,preview.png,motion.glb,motion.bvh}, $(OUT)/apartment_0/room.glb, $(OUT)/report.json, $(OUT)/frames/"
 
 test: setup
 	$(PY) -m pytest

@@ -22,6 +22,7 @@ from prefect.states import State
 from flows.common import collection_request, fan_out, final_state, populate_config, read_summary
 from flows.runtime import ApiServer, dask_runner, local_workers, run_on_dask
 from flows.scene_root import configured_root
+from scenemotion.browse import write_browser
 
 
 @flow(name="populate-collection", task_runner=dask_runner(), log_prints=True)
@@ -35,6 +36,7 @@ def populate_collection(scenes: list[str], actions: list[str] = ["sit,lie,stand"
                                  configured_root(scene_root))
     summary = fan_out(request)
     print(f"{summary['scenes'] - summary['failed']} of {summary['scenes']} rooms ok; stages {summary['stages']}")
+    print(f"browser {write_browser(request.out)}")
     return final_state(summary)
 
 

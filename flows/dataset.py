@@ -17,6 +17,7 @@ from prefect.states import State
 from flows.common import collection_request, fan_out, final_state, populate_config
 from flows.runtime import dask_runner
 from flows.scene_root import configured_root
+from scenemotion.browse import write_browser
 from scenemotion.pipeline.dataset import dataset_version, write_manifest
 from scenemotion.pipeline.runner import with_scene_digest
 from tasks.common import fresh
@@ -53,6 +54,7 @@ def generate_dataset(root: str = "datasets", name: str = "scenemotion", scenes: 
     out = base / version
     request = dataclasses.replace(request, out=str(out))
     summary = fan_out(request, [dataclasses.replace(r, out=str(out)) for r in room_jobs])
+    write_browser(out, title=f"{name} {version}")  # before the manifest, which is written last
     manifest = write_manifest(out, name, version, inputs)
     print(f"dataset {name} {version}: {manifest['counts']} → {out}")
     return final_state(summary)

@@ -2,7 +2,7 @@
 
 Commands: `populate` (the whole pipeline), `collection` (many rooms on Dask, through Prefect), `preprocess` (scene → cached SDF, maps, BPS), `make-room`
 (procedural furnished room), `corpus build` (training corpus), `anchors` (stage 1), `plan` (stage 2),
-`evaluate` (the paper's tables on rooms unseen in training).
+`evaluate` (the paper's tables on rooms unseen in training), `browse` (OUT/index.html, the dataset browser).
 """
 
 from __future__ import annotations
@@ -279,6 +279,11 @@ def populate_command(
     completion_method: str = typer.Option("ours", "--completion-method", help="ours, ours_star or linear."),
     no_preview: bool = typer.Option(False, "--no-preview", help="Skip preview.png."),
     no_glb: bool = typer.Option(False, "--no-glb", help="Skip motion.glb."),
+    glb_room: str = typer.Option("separate", "--glb-room", help="separate: the room once per scene in "
+                                 "OUT/SCENE/room.glb; embed: the room inside every motion.glb."),
+    glb_format: str = typer.Option("skinned", "--glb-format", help="skinned (armature) or morph (a shape per frame)."),
+    glb_full_body: bool = typer.Option(False, "--glb-full-body", help="Skin the full-resolution body in motion.glb."),
+    no_bvh: bool = typer.Option(False, "--no-bvh", help="Skip motion.bvh."),
     seal_holes: float = SEAL_OPTION,
 ) -> None:
     """The whole pipeline: people doing ACTIONS in SCENE — anchors, paths, completed and optimised motion."""
@@ -290,7 +295,8 @@ def populate_command(
     config = DEFAULT_POPULATE.replace(
         preprocess=DEFAULT_PREPROCESS.replace(up=_up_axis(up), seal_holes_m=seal_holes), plan_method=plan_method,
         completion_method=completion_method, optimize=not no_optimize, export_vertices=export_vertices,
-        preview=not no_preview, glb=not no_glb)
+        preview=not no_preview, glb=not no_glb, glb_room=glb_room, glb_format=glb_format, glb_full_body=glb_full_body,
+        bvh=not no_bvh)
     if checkpoints:
         config = config.with_checkpoints(str(checkpoints))
     wanted = [a for a in actions.split(",") if a.strip()]
@@ -441,6 +447,34 @@ def _print_collection(state: Any, summary: dict[str, Any], out: Path) -> None:
         console.print(f"report     {out / 'report.json'}\nsummary    {out / 'collection.json'}")
     if state.message:
         console.print(state.message)
+
+
+@app.command("browse")
+@_user_errors
+def browse_command(
+    out: Path = typer.Argument(..., help="Output folder of populate / collection (holds report.json)."),
+    serve: bool = typer.Option(False, "--serve", help="Also serve OUT on http://127.0.0.1:PORT until Ctrl-C: the "
+                               "3D player needs it (browsers do not let a file:// page read motion.glb)."),
+    port: int = typer.Option(8000, "--port", help="Port of --serve (0: any free one)."),
+) -> None:
+    """Write OUT/index.html: scenes, sequences and samples with previews, status, sortable metrics, 3D player."""
+    from scenemotion.browse import make_server, write_browser
+
+    page = write_browser(out)
+    console.print(f"page       {page}")
+    if serve:
+        try:
+            server = make_server(out, port)
+        except OSError as exc:
+            raise ScenemotionError(f"--port {port}: cannot listen on 127.0.0.1:{port} ({exc.strerror}); "
+                                   "pick another port") from None
+        console.print(f"serving    http://127.0.0.1:{server.server_port}/index.html  (Ctrl-C stops)")
+        sys.stdout.flush()  # the URL reaches a pipe (a script waiting for it) before serving blocks
+        with server:
+            try:
+                server.serve_forever()
+            except KeyboardInterrupt:
+                pass
 
 
 @contextlib.contextmanager

@@ -419,9 +419,17 @@ class PopulateConfig(_Config):
     optimize: bool = True  #: run the motion optimisation
     export_vertices: bool = False  #: also store body vertices (T, V, 3) and faces in motion.npz
     preview: bool = True  #: write preview.png per sample
-    glb: bool = True  #: write motion.glb (animated body in the room) per sample
+    glb: bool = True  #: write motion.glb (the animated body) per sample
+    glb_format: str = "skinned"  #: "skinned" (an armature and its animation) or "morph" (one morph target per frame)
+    glb_room: str = "separate"  #: "separate": <out>/<scene_id>/room.glb once per scene; "embed": in each motion.glb
+    glb_full_body: bool = False  #: skin `body.export_topology` (Anny full, 13718 vertices) in motion.glb
+    bvh: bool = True  #: write motion.bvh (the skeleton's motion, y-up) per sample
 
     def __post_init__(self) -> None:
+        if self.glb_format not in ("skinned", "morph"):
+            raise ConfigError(f"PopulateConfig.glb_format={self.glb_format!r}: use skinned or morph")
+        if self.glb_room not in ("separate", "embed"):
+            raise ConfigError(f"PopulateConfig.glb_room={self.glb_room!r}: use separate or embed")
         if self.plan_method not in ("neural", "standard", "random", "shared"):
             raise ConfigError(f"PopulateConfig.plan_method={self.plan_method!r}: use neural, standard, random or shared")
         if self.completion_method not in ("ours", "ours_star", "linear"):

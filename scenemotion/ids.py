@@ -23,7 +23,8 @@ STAGES = ("preprocess", "anchors", "planning", "completion", "optimisation", "ex
 
 #: bump a stage's version when its code gives other results for the same inputs (reprocesses it and all after);
 #: preprocess 2: the room's free space (outside of the room solid)
-STAGE_VERSIONS = {"preprocess": 2, "anchors": 1, "planning": 1, "completion": 1, "optimisation": 1, "export": 1}
+#: completion 2, export 2: frames labelled with the transitions; skinned motion.glb, room.glb, motion.bvh
+STAGE_VERSIONS = {"preprocess": 2, "anchors": 1, "planning": 1, "completion": 2, "optimisation": 1, "export": 2}
 
 
 def scene_id_of(scene: str | Path) -> str:
@@ -97,7 +98,8 @@ def stage_keys(job: KeyedJob) -> dict[str, str]:
         "completion": {"config": config_digest(c.completion), "method": c.completion_method, "body": body},
         "optimisation": {"config": config_digest(c.optim), "enabled": bool(c.optimize), "body": body},
         "export": {"out": str(job.out), "scene_id": job.scene_id, "export_vertices": bool(c.export_vertices),
-                   "preview": bool(c.preview), "glb": bool(c.glb), "up": c.preprocess.up},
+                   "preview": bool(c.preview), "glb": bool(c.glb), "glb_format": c.glb_format, "glb_room": c.glb_room,
+                   "glb_full_body": bool(c.glb_full_body), "bvh": bool(c.bvh), "up": c.preprocess.up},
     }
     keys: dict[str, str] = {}
     previous = None

@@ -3,8 +3,10 @@
 #   libusb-1.0-0           open3d will not import without it
 #   sweethome3d-furniture  real furniture models for `make-room` (rooms fall back to primitives without)
 #   assimp-testmodels      CMU mocap BVH clips for the motion corpus
+#   blender python3-numpy  the tests import motion.glb into Blender headless (its glTF add-on needs numpy)
+#   chromium               the tests open the dataset browser page in a real browser (Playwright)
 set -euo pipefail
-packages=(libusb-1.0-0 sweethome3d-furniture assimp-testmodels)
+packages=(libusb-1.0-0 sweethome3d-furniture assimp-testmodels blender python3-numpy chromium)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

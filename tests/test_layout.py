@@ -28,7 +28,8 @@ ALLOWED: dict[str, set[str]] = {
     "datasets": BELOW_STAGES | STAGES,
     "pipeline": BELOW_STAGES | STAGES,
     "evaluation": BELOW_STAGES | STAGES | {"datasets", "pipeline"},
-    "cli": BELOW_STAGES | STAGES | {"datasets", "pipeline", "evaluation"},
+    "browse": CORE | {"io"},
+    "cli": BELOW_STAGES | STAGES | {"datasets", "pipeline", "evaluation", "browse"},
     "": {"pipeline"},  # scenemotion/__init__.py: the lazy `scenemotion.populate`
 }
 ORCHESTRATION = {"prefect", "prefect_dask", "dask", "distributed", "tasks", "flows"}

@@ -76,7 +76,7 @@ def test_outputs_follow_the_design_layout_with_consistent_frame_counts(run, mode
     assert sorted(p.name for p in seq.iterdir()) == ["report.json", "sample_0", "sample_1"]
     for k in (0, 1):
         folder = seq / f"sample_{k}"
-        assert sorted(p.name for p in folder.iterdir()) == ["motion.glb", "motion.npz", "preview.png"]
+        assert sorted(p.name for p in folder.iterdir()) == ["motion.bvh", "motion.glb", "motion.npz", "preview.png"]
         z = _npz(folder)
         assert set(MOTION_KEYS) <= set(z)
         t = len(z["transl"])
@@ -117,7 +117,7 @@ def test_the_same_seed_reproduces_every_file_byte_for_byte(run, config, models, 
     _, out, cache = run
     populate(ROOM, ACTIONS, 2, 7, config, out=tmp_path, cache_root=str(cache), models=models)
     rel = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file() and p.name != "report.json")
-    assert len(rel) == 7  # 2 × (npz, png, glb) + the frames table
+    assert len(rel) == 10  # 2 × (npz, png, glb, bvh) + the frames table + the scene's room.glb
     for p in rel:
         assert (out / p).read_bytes() == (tmp_path / p).read_bytes(), p
 
@@ -140,7 +140,7 @@ def test_a_failed_stage_leaves_no_partial_sample_and_keeps_old_outputs(run, conf
         Path(path).write_bytes(b"partial")
         raise OSError("disk full")
 
-    monkeypatch.setattr("scenemotion.render.glb.write_animated_glb", broken_glb)
+    monkeypatch.setattr("scenemotion.render.skinned.write_skinned_glb", broken_glb)
     with pytest.raises(OSError, match="disk full"):
         populate(ROOM, ACTIONS, 1, 7, config, out=out, cache_root=str(cache), models=models)
     assert (folder / "motion.npz").read_bytes() == before

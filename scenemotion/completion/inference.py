@@ -5,7 +5,8 @@ split point gets an intermediate "walk" anchor (pose from the anchor pose CVAE, 
 the path's heading); the Path Refiner + Motion Synthesizer complete every piece in M frames, all pieces
 of a sequence in one batched call; the pieces are moved to the world, pinned to their end anchors and
 joined with a short blend so position, velocity and pose stay continuous across the joins. The body
-rests `hold_frames` at each interaction anchor. `method="linear"` is the baseline of Table 3: the
+rests `hold_frames` at each interaction anchor; every frame gets a corpus label (the anchor's action, the
+transition of the piece leaving or reaching it, or walk: `completion.labels`). `method="linear"` is the baseline of Table 3: the
 planned path as trajectory and poses interpolated linearly between the anchors.
 """
 
@@ -32,6 +33,7 @@ from scenemotion.completion.frames import (
     yaw_to_local,
     yaw_to_world,
 )
+from scenemotion.completion.labels import UPRIGHT_ACTIONS, path_labels
 from scenemotion.completion.model import CompletionCondition, MotionCompletion
 from scenemotion.config import DEFAULT_COMPLETION, CompletionConfig
 from scenemotion.errors import ConfigError
@@ -61,7 +63,7 @@ class CompletedMotion:
     transl: np.ndarray  #: (T, 3) pelvis
     global_orient: np.ndarray  #: (T, 6)
     pose: np.ndarray  #: (T, D)
-    frame_actions: np.ndarray  #: (T,) str: the anchor's action while resting, the intermediate action while moving
+    frame_actions: np.ndarray  #: (T,) str: corpus labels, transitions included (`completion.labels`)
     anchor_frames: np.ndarray  #: (N,) frame at which each interaction anchor is reached
     seam_frames: np.ndarray  #: (S,) frames where two completed pieces join
     pieces: int
@@ -85,10 +87,6 @@ def anchor_states(actions: Sequence[str], pose: np.ndarray, global_orient: np.nd
 def piece_count(length_m: float, piece_length_m: float) -> int:
     """Pieces of about `piece_length_m` a path of `length_m` splits into (at least one)."""
     return max(1, int(round(length_m / piece_length_m)))
-
-
-#: anchors the body stands or walks at; any other (sit, lie, squat) gets a short transition piece
-UPRIGHT_ACTIONS = ("stand", "walk")
 
 
 def split_points(length_m: float, start_action: str, end_action: str, config: CompletionConfig) -> np.ndarray:
@@ -339,10 +337,12 @@ def complete_sequence(scene: PreprocessedScene, anchors: Sequence[AnchorState], 
     anchor_frames, seams, interaction_seams = [0], [], []
     t, b = h + 1, 0
     for i, pieces in enumerate(per_path):
+        piece_labels = path_labels(anchors[i].action, anchors[i + 1].action, len(pieces), m - 1,
+                                   config.intermediate_action)
         for j in range(len(pieces)):
             sl = slice(1, None)  # frame 0 repeats the previous frame (the same state)
             chunks.append([done.transl[b, sl], done.yaw[b, sl], done.canonical[b, sl], done.pose[b, sl]])
-            labels.append(np.full(m - 1, config.intermediate_action, dtype=object))
+            labels.append(piece_labels[j])
             if j > 0:
                 seams.append(t - 1)
             t += m - 1

@@ -2,7 +2,9 @@
 
     <out>/<scene_id>/<sequence_id>/sample_<k>/motion.npz    arrays of one sample (keys: MOTION_KEYS)
     <out>/<scene_id>/<sequence_id>/sample_<k>/preview.png   top view + side views at the anchors
-    <out>/<scene_id>/<sequence_id>/sample_<k>/motion.glb    the animated body in the room (Blender opens it)
+    <out>/<scene_id>/<sequence_id>/sample_<k>/motion.glb    the skinned, animated body (Blender opens it)
+    <out>/<scene_id>/<sequence_id>/sample_<k>/motion.bvh    the skeleton's motion, y-up, for BVH tools
+    <out>/<scene_id>/room.glb                               the room, once per scene, that motion.glb refers to
     <out>/<scene_id>/<sequence_id>/report.json              this sequence: status, error, per-sample metrics
     <out>/frames/scene=<scene_id>/<sequence_id>.parquet     a row per frame of every sample (hive-partitioned)
     <out>/report.json                                       every sequence report of `<out>`, merged per scene
@@ -32,16 +34,17 @@ from scenemotion.config import PopulateConfig
 from scenemotion.geometry.preprocessed import PreprocessedScene
 from scenemotion.geometry.scene import load_scene
 from scenemotion.io.atomic import remove_stale_temps
+from scenemotion.io.conventions import conventions, conventions_json
+from scenemotion.io.frame_table import frames_file, write_frames
 from scenemotion.io.npz import write_npz
-from scenemotion.pipeline.frame_table import frames_file, write_frames
 
 if TYPE_CHECKING:  # annotations only
     from scenemotion.pipeline.results import SampleResult
 
 log = logging.getLogger(__name__)
 
-MOTION_KEYS = ("fps", "transl", "global_orient", "pose", "joints", "joint_names", "actions", "anchor_frames", "path",
-               "body_model")
+MOTION_KEYS = ("fps", "transl", "global_orient", "pose", "joints", "joint_names", "joint_parents", "actions",
+               "anchor_frames", "frame_actions", "path", "body_model", "conventions")
 
 
 def sequence_folder(out: str | Path, scene_id: str, sequence_id: str) -> Path:
@@ -71,7 +74,8 @@ def write_sample_folder(folder: Path, writers: Sequence[Callable[[Path], Any]]) 
 
 
 def motion_arrays(result: SampleResult, body: BodyModel, export_vertices: bool) -> dict[str, np.ndarray]:
-    """The arrays of one sample's motion.npz (README "Outputs of populate"), plus labels and seams."""
+    """The arrays of one sample's motion.npz (README "Outputs of populate"), plus labels and seams; `conventions`
+    (JSON, `io.conventions`) and `joint_parents` make the file readable without the README."""
     paths = result.paths
     path = np.concatenate([p.xyz for p in paths]) if paths else result.anchors.transl[0, :1].copy()
     breaks = np.cumsum([0] + [len(p.xy) for p in paths])[:-1]
@@ -81,15 +85,54 @@ def motion_arrays(result: SampleResult, body: BodyModel, export_vertices: bool) 
            "anchor_frames": result.completed.anchor_frames.astype(np.int64), "path": path.astype(np.float32),
            "path_starts": breaks.astype(np.int64), "frame_actions": result.completed.frame_actions.astype(str),
            "seam_frames": result.completed.seam_frames.astype(np.int64),
-           "body_model": np.array(f"{body.name}/{body.topology}"), "seed": np.int64(result.seed)}
+           "body_model": np.array(f"{body.name}/{body.topology}"), "seed": np.int64(result.seed),
+           "joint_parents": np.array([-1, *body.parents[1:]], dtype=np.int64),
+           "conventions": np.array(conventions_json(body.joint_names, body.parents, result.completed.fps,
+                                                    f"{body.name}/{body.topology}"))}
     if export_vertices:
         out["vertices"] = result.vertices
         out["faces"] = body.faces.numpy().astype(np.int32)
     return out
 
 
+def label_extras(result: SampleResult) -> dict[str, Any]:
+    """The labels of one sample for glTF `extras`: per-frame actions, their runs, anchors and actions."""
+    labels = [str(a) for a in result.completed.frame_actions]
+    runs: list[dict[str, Any]] = []
+    for f, a in enumerate(labels):
+        if runs and runs[-1]["label"] == a:
+            runs[-1]["end"] = f + 1
+        else:
+            runs.append({"label": a, "start": f, "end": f + 1})
+    return {"actions": [str(a) for a in result.anchors.actions],
+            "anchor_frames": [int(f) for f in result.completed.anchor_frames], "frame_actions": labels,
+            "label_runs": runs, "seed": int(result.seed)}
+
+
+def _glb_writer(result: SampleResult, config: PopulateConfig, body: BodyModel, rig: Any,
+                scene_mesh: trimesh.Trimesh | None) -> Callable[[Path], Any]:
+    """The writer of one sample's motion.glb: skinned (default) or one morph target per frame."""
+    if config.glb_format == "morph":
+        from scenemotion.render.glb import write_animated_glb
+
+        room = scene_mesh if config.glb_room == "embed" else None
+        return lambda d: write_animated_glb(d / "motion.glb", room, body.faces.numpy(), result.vertices,
+                                            result.completed.fps)
+    from scenemotion.render.room_glb import ROOM_REFERENCE
+    from scenemotion.render.skinned import write_skinned_glb
+
+    final, fps = result.final, result.completed.fps
+    # the file's own body: the pipeline's, or its full topology (`glb_full_body`), whose skeleton it then has
+    extras = {"room": ROOM_REFERENCE if config.glb_room == "separate" else "embedded", **label_extras(result),
+              "conventions": conventions(rig.joint_names, rig.parents, fps, rig.body_model)}
+    room = scene_mesh if config.glb_room == "embed" else None
+    return lambda d: write_skinned_glb(d / "motion.glb", rig, final.pose, final.global_orient, final.transl, fps,
+                                       extras=extras, room=room)
+
+
 def _writers(result: SampleResult, pre: PreprocessedScene, config: PopulateConfig, body: BodyModel,
-             scene_mesh: trimesh.Trimesh | None, title: str) -> list[Callable[[Path], Any]]:
+             scene_mesh: trimesh.Trimesh | None, title: str, rigs: dict[str, Any]) -> list[Callable[[Path], Any]]:
+    """The file writers of one sample folder, in order: npz, preview, glb, bvh (those the config asks for)."""
     arrays = motion_arrays(result, body, config.export_vertices)
     writers: list[Callable[[Path], Any]] = [lambda d: write_npz(d / "motion.npz", arrays)]
     faces = body.faces.numpy()
@@ -102,11 +145,42 @@ def _writers(result: SampleResult, pre: PreprocessedScene, config: PopulateConfi
                                                title=title, fps=result.completed.fps,
                                                global_orient=result.final.global_orient))
     if config.glb:
-        from scenemotion.render.glb import write_animated_glb
+        writers.append(_glb_writer(result, config, body, rigs.get("glb"), scene_mesh))
+    if config.bvh:
+        from scenemotion.render.bvh_export import write_bvh
 
-        writers.append(lambda d: write_animated_glb(d / "motion.glb", scene_mesh, faces, result.vertices,
-                                                    result.completed.fps))
+        final = result.final
+        writers.append(lambda d: write_bvh(d / "motion.bvh", rigs["body"], final.pose, final.global_orient,
+                                           final.transl, result.completed.fps))
     return writers
+
+
+def _rigs(config: PopulateConfig, body: BodyModel) -> dict[str, Any]:
+    """The skin rigs the writers need: "body" (BVH, and the glTF by default) and "glb" (the glTF's mesh)."""
+    if not (config.bvh or (config.glb and config.glb_format == "skinned")):
+        return {}
+    from scenemotion.render.skinned import rig_from_body
+
+    rigs = {"body": rig_from_body(body)}
+    rigs["glb"] = rigs["body"]
+    if config.glb and config.glb_full_body and body.name == "anny" and config.body.export_topology != body.topology:
+        from scenemotion.body.factory import body_from_config
+
+        rigs["glb"] = rig_from_body(body_from_config(config.body, export=True))
+    return rigs
+
+
+def ensure_room_glb(out: Path, scene_file: Path, scene_id: str, scene_sha256: str, config: PopulateConfig) -> Path:
+    """`<out>/<scene_id>/room.glb`, written only when missing or made from another scene file (sha256, up axis)."""
+    from scenemotion.render.room_glb import ROOM_FILE, room_is_current, room_source, write_room_glb
+
+    path = Path(out) / scene_id / ROOM_FILE
+    source = room_source(scene_sha256, Path(scene_file).name, config.preprocess.up)
+    if not room_is_current(path, source):
+        sc = load_scene(scene_file, config.preprocess.up)
+        write_room_glb(path, trimesh.Trimesh(sc.vertices, sc.faces, process=False), source)
+        log.info("wrote %s", path)
+    return path
 
 
 def write_outputs(out: Path, scene_file: Path, scene_id: str, sequence_id: str, actions: Sequence[str], seed: int,
@@ -114,9 +188,12 @@ def write_outputs(out: Path, scene_file: Path, scene_id: str, sequence_id: str, 
                   body: BodyModel) -> list[SampleResult]:
     """Every sample folder and the frame table of one sequence; returns the samples with their folders."""
     mesh = None
-    if config.glb:
+    if config.glb and config.glb_room == "embed":
         sc = load_scene(scene_file, config.preprocess.up)
         mesh = trimesh.Trimesh(sc.vertices, sc.faces, process=False)
+    elif config.glb and samples:
+        ensure_room_glb(out, scene_file, scene_id, pre.scene_digest, config)
+    rigs = _rigs(config, body)
     folder = sequence_folder(out, scene_id, sequence_id)
     started = time.time()
     for stale in (folder, frames_file(out, scene_id, sequence_id).parent):
@@ -125,7 +202,7 @@ def write_outputs(out: Path, scene_file: Path, scene_id: str, sequence_id: str, 
     written = []
     for r in samples:
         title = f"{scene_id}: {', '.join(actions)} (sample {r.index}, seed {seed})"
-        f = write_sample_folder(folder / f"sample_{r.index}", _writers(r, pre, config, body, mesh, title))
+        f = write_sample_folder(folder / f"sample_{r.index}", _writers(r, pre, config, body, mesh, title, rigs))
         written.append(dataclasses.replace(r, folder=f))
     _remove_unlisted_samples(folder, {r.folder.name for r in written if r.folder is not None})
     write_frames(out, scene_id, sequence_id, [{"sample": r.index, "transl": r.final.transl,
@@ -134,7 +211,8 @@ def write_outputs(out: Path, scene_file: Path, scene_id: str, sequence_id: str, 
                                                **r.frames}
                                               for r in written],
                  {"fps": config.completion.fps, "body_model": f"{body.name}/{body.topology}",
-                  "joint_names": list(body.joint_names), "scene_id": scene_id, "actions": list(actions)})
+                  "joint_names": list(body.joint_names), "joint_parents": list(body.parents), "scene_id": scene_id,
+                  "actions": list(actions)})
     return written
 
 

@@ -1,7 +1,10 @@
-"""Animated binary glTF 2.0 (.glb) of one sample: the static room and the body moving through it.
+"""Binary glTF 2.0 (.glb) written and read by hand (JSON chunk + BIN chunk, no dependency), and the
+morph-target animation of one sample (`populate --glb-format morph`; the default motion.glb is skinned:
+`scenemotion.render.skinned`, the room once per scene: `scenemotion.render.room_glb`). Reading back:
+`read_glb`, `decode_body_animation` (morph or skinned) and `skinned_vertices`, which re-poses an armature
+from the file alone (node TRS → joint matrices → inverse bind matrices → LBS), as a viewer does.
 
-Last step of the pipeline (outputs): the file a user opens in Blender or a web viewer. Written by
-hand (JSON chunk + BIN chunk, no dependency). The body is one mesh whose base is the first exported
+Last step of the pipeline (outputs). In the morph file the body is one mesh whose base is the first exported
 frame and which carries one morph target per later exported frame (the displacement from the base);
 one animation drives the morph `weights` (one-hot per keyframe, keyframe time = frame index / fps),
 so each keyframe shows its frame exactly and LINEAR interpolation blends neighbouring frames. glTF
@@ -24,9 +27,10 @@ import json
 import math
 import struct
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from scenemotion.errors import BodyInputError, ConfigError, InputFileError
 from scenemotion.io.atomic import atomic_path
@@ -186,7 +190,7 @@ def _indices(b: _Builder, faces: np.ndarray, n_vertices: int) -> int:
     return b.array(faces.astype(dtype).reshape(-1), "SCALAR", _ELEMENT_ARRAY_BUFFER)
 
 
-def _room_mesh(b: _Builder, mesh: Any, rgba: list[float]) -> tuple[dict[str, Any], dict[str, Any]]:
+def _room_mesh(b: _Builder, mesh: Any, rgba: list[float], material: int = 0) -> tuple[dict[str, Any], dict[str, Any]]:
     import trimesh
 
     if not isinstance(mesh, trimesh.Trimesh):
@@ -202,7 +206,7 @@ def _room_mesh(b: _Builder, mesh: Any, rgba: list[float]) -> tuple[dict[str, Any
         if colors.shape == (len(v), 4):
             attrs["COLOR_0"] = b.array(np.ascontiguousarray(colors), "VEC4", _ARRAY_BUFFER, normalized=True)
             rgba = [1.0, 1.0, 1.0, 1.0]  # the colours are the room's own; don't tint them
-    prim = {"attributes": attrs, "indices": _indices(b, f, len(v)), "material": 0, "mode": 4}
+    prim = {"attributes": attrs, "indices": _indices(b, f, len(v)), "material": material, "mode": 4}
     return {"name": "room", "primitives": [prim]}, _material("room", rgba, double_sided=True)
 
 
@@ -283,21 +287,46 @@ def write_animated_glb(path: str | Path, scene_mesh: Any | None, body_faces: np.
         doc["animations"] = [{"name": "motion",
                               "samplers": [{"input": t_acc, "output": w_acc, "interpolation": interpolation}],
                               "channels": [{"sampler": 0, "target": {"node": body_node, "path": "weights"}}]}]
+    return write_glb(path, doc, b)
+
+
+def write_glb(path: str | Path, doc: dict[str, Any], b: _Builder) -> Path:
+    """Write the glTF JSON `doc` with `b`'s accessors, bufferViews and BIN chunk as one .glb, atomically.
+
+    Compact JSON in insertion order, no NaN: equal inputs give equal bytes."""
+    doc = dict(doc)
     doc["accessors"], doc["bufferViews"] = b.accessors, b.views
     bin_chunk = b.bin()
-    doc["buffers"] = [{"byteLength": len(bin_chunk)}]
-
-    json_bytes = json.dumps(doc, separators=(",", ":")).encode()
+    if bin_chunk:
+        doc["buffers"] = [{"byteLength": len(bin_chunk)}]
+    json_bytes = json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
     json_bytes += b" " * _pad4(len(json_bytes))
-    total = 12 + 8 + len(json_bytes) + 8 + len(bin_chunk)
+    total = 12 + 8 + len(json_bytes) + (8 + len(bin_chunk) if bin_chunk else 0)
     path = Path(path)
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         fh.write(GLB_MAGIC + struct.pack("<II", 2, total))
         fh.write(struct.pack("<II", len(json_bytes), CHUNK_JSON))
         fh.write(json_bytes)
-        fh.write(struct.pack("<II", len(bin_chunk), CHUNK_BIN))
-        fh.write(bin_chunk)
+        if bin_chunk:
+            fh.write(struct.pack("<II", len(bin_chunk), CHUNK_BIN))
+            fh.write(bin_chunk)
     return path
+
+
+def read_glb_json(path: str | Path) -> dict[str, Any] | None:
+    """The JSON chunk of a .glb without reading its BIN chunk (cheap up-to-date checks); None when `path`
+    is missing or not a readable .glb."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(20)
+            if len(head) < 20 or head[:4] != GLB_MAGIC:
+                return None
+            n, kind = struct.unpack_from("<II", head, 12)
+            if kind != CHUNK_JSON:
+                return None
+            return json.loads(fh.read(n))
+    except (OSError, ValueError):
+        return None
 
 
 def _bad(path: Path, problem: str) -> InputFileError:
@@ -372,13 +401,15 @@ def read_glb(path: str | Path) -> dict[str, Any]:
 
 def decode_body_animation(glb: dict[str, Any], node_name: str = "body") -> tuple[np.ndarray, np.ndarray]:
     """Keyframe times `(K,)` seconds and body vertices `(K, V, 3)` from `read_glb`'s result: base + Σ weights ×
-    targets at each keyframe. Mesh data is stored in the z-up world (the root node's rotation turns it y-up
+    targets at each keyframe (a skinned body: its armature re-posed, `skinned.skinned_vertices`). Mesh data is stored in the z-up world (the root node's rotation turns it y-up
     at render time), so these are z-up world metres; rotate by `Z_UP_TO_Y_UP_MATRIX` for glTF world space."""
     doc, acc = glb["json"], glb["accessors"]
     nodes = doc["nodes"]
     node = next((i for i, n in enumerate(nodes) if n.get("name") == node_name), None)
     if node is None:
         raise ConfigError(f"no node named {node_name!r} in the glb; nodes: {[n.get('name') for n in nodes]}")
+    if "skin" in nodes[node]:  # a skinned motion.glb (render.skinned): re-pose its armature
+        return skinned_vertices(glb, node_name)
     prim = doc["meshes"][nodes[node]["mesh"]]["primitives"][0]
     base = acc[prim["attributes"]["POSITION"]].astype(np.float64)
     targets = [acc[t["POSITION"]].astype(np.float64) for t in prim.get("targets", [])]
@@ -394,3 +425,91 @@ def decode_body_animation(glb: dict[str, Any], node_name: str = "body") -> tuple
         w = acc[sampler["output"]].astype(np.float64).reshape(len(times), len(targets))
         frames = base[None] + np.einsum("kt,tvc->kvc", w, np.stack(targets))
     return times, frames
+
+
+# ---- reading back: re-pose the armature from the file alone (glTF 2.0 spec, "Skins") ----------------
+
+def _node_matrices(node: Mapping[str, Any], n_frames: int, animated: Mapping[str, np.ndarray]) -> np.ndarray:
+    """`(K, 4, 4)` local matrices T · R · S of one node, its animated paths replacing its static TRS."""
+    out = np.tile(np.eye(4), (n_frames, 1, 1))
+    if "matrix" in node:
+        return out @ np.asarray(node["matrix"], np.float64).reshape(4, 4).T
+    t = animated.get("translation", np.asarray(node.get("translation", [0.0, 0.0, 0.0]), np.float64)[None])
+    r = animated.get("rotation", np.asarray(node.get("rotation", [0.0, 0.0, 0.0, 1.0]), np.float64)[None])
+    s = animated.get("scale", np.asarray(node.get("scale", [1.0, 1.0, 1.0]), np.float64)[None])
+    out[:, :3, :3] = Rotation.from_quat(np.broadcast_to(r, (n_frames, 4))).as_matrix() * \
+        np.broadcast_to(s, (n_frames, 3))[:, None, :]
+    out[:, :3, 3] = np.broadcast_to(t, (n_frames, 3))
+    return out
+
+
+def world_matrices(doc: Mapping[str, Any], accessors: Sequence[np.ndarray],
+                   animation: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Keyframe times `(K,)` and the global matrix `(K, N, 4, 4)` of every node at each keyframe of
+    `animation` (every channel must share one input: the case of our files)."""
+    nodes = doc["nodes"]
+    anim = (doc.get("animations") or [None])[animation] if doc.get("animations") else None
+    per_node: dict[int, dict[str, np.ndarray]] = {}
+    times = np.zeros(1)
+    if anim is not None:
+        inputs = {anim["samplers"][c["sampler"]]["input"] for c in anim["channels"]}
+        first = accessors[min(inputs)].astype(np.float64)
+        for i in inputs:
+            if not np.array_equal(accessors[i].astype(np.float64), first):
+                raise ConfigError("the animation's channels have different keyframe times; resample them to one")
+        times = first
+        for c in anim["channels"]:
+            sampler = anim["samplers"][c["sampler"]]
+            if sampler.get("interpolation", "LINEAR") == "CUBICSPLINE":
+                raise ConfigError("CUBICSPLINE channels are not supported by this reader")
+            values = accessors[sampler["output"]].astype(np.float64).reshape(len(times), -1)
+            per_node.setdefault(c["target"]["node"], {})[c["target"]["path"]] = values
+    n_frames = len(times)
+    parent = {c: p for p, n in enumerate(nodes) for c in n.get("children", [])}
+    world = np.zeros((n_frames, len(nodes), 4, 4))
+    done: set[int] = set()
+
+    def visit(i: int) -> None:
+        if i in done:
+            return
+        local = _node_matrices(nodes[i], n_frames, per_node.get(i, {}))
+        if i in parent:
+            visit(parent[i])
+            world[:, i] = world[:, parent[i]] @ local
+        else:
+            world[:, i] = local
+        done.add(i)
+
+    for i in range(len(nodes)):
+        visit(i)
+    return times, world
+
+
+def skinned_vertices(glb: Mapping[str, Any], node_name: str = "body") -> tuple[np.ndarray, np.ndarray]:
+    """Keyframe times `(K,)` and the skinned mesh of node `node_name` at each, `(K, V, 3)` in our z-up world
+    metres, from `glb.read_glb`'s result alone: node TRS per keyframe → joint world matrices → inverse
+    bind matrices → LBS with the file's JOINTS_n / WEIGHTS_n (glTF 2.0 "Skins")."""
+    doc, acc = glb["json"], glb["accessors"]
+    nodes = doc["nodes"]
+    idx = next((i for i, n in enumerate(nodes) if n.get("name") == node_name and "skin" in n), None)
+    if idx is None:
+        raise ConfigError(f"no skinned node named {node_name!r} in the glb")
+    skin = doc["skins"][nodes[idx]["skin"]]
+    prim = doc["meshes"][nodes[idx]["mesh"]]["primitives"][0]
+    times, world = world_matrices(doc, acc)
+    ibm = acc[skin["inverseBindMatrices"]].astype(np.float64).reshape(-1, 4, 4).transpose(0, 2, 1)
+    joint_mats = np.linalg.inv(world[:, idx])[:, None] @ world[:, skin["joints"]] @ ibm[None]  # (K, J, 4, 4)
+    pos = acc[prim["attributes"]["POSITION"]].astype(np.float64)
+    n_v, n_j = len(pos), len(skin["joints"])
+    dense = np.zeros((n_v, n_j))
+    s = 0
+    while f"JOINTS_{s}" in prim["attributes"]:
+        jn = acc[prim["attributes"][f"JOINTS_{s}"]].astype(np.int64)
+        wt = acc[prim["attributes"][f"WEIGHTS_{s}"]].astype(np.float64)
+        np.add.at(dense, (np.repeat(np.arange(n_v), 4), jn.reshape(-1)), wt.reshape(-1))
+        s += 1
+    homog = np.concatenate([pos, np.ones((n_v, 1))], 1)
+    skin_bind = (dense[:, :, None] * homog[:, None, :]).reshape(n_v, -1)  # (V, 4 J)
+    rows = joint_mats[:, :, :3, :].transpose(0, 2, 1, 3).reshape(len(times) * 3, -1)  # (3 K, 4 J)
+    posed = (rows @ skin_bind.T).reshape(len(times), 3, n_v).transpose(0, 2, 1)
+    return times, posed @ Z_UP_TO_Y_UP_MATRIX  # glTF y-up world → our z-up world (row vectors)
