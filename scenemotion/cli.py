@@ -55,6 +55,54 @@ def _user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
+#: the body options of the commands that run the networks (`populate`, `anchors`, `collection`)
+BODY_OPTION = typer.Option("anny", "--body", help="Body of the outputs: anny, or smplx with --body-model-path "
+                           "(the networks run on Anny; the motion is retargeted, see docs/design.md).")
+BODY_PATH_OPTION = typer.Option(None, "--body-model-path", help="SMPL-X: your SMPLX_<GENDER>.npz, or the folder "
+                                "holding it (or its smplx/ folder).")
+GENDER_OPTION = typer.Option("neutral", "--gender", help="SMPL-X model: neutral, male or female.")
+
+
+def _body_config(body: str, model_path: Path | None, gender: str) -> Any:
+    """The `BodyConfig` of the body options, its SMPL-X model loaded once here so that a missing or unreadable
+    file is one line and exit 2 before anything runs."""
+    from scenemotion.body import load_body
+    from scenemotion.config import BodyConfig
+    from scenemotion.errors import BodyModelError, UnknownBodyModelError
+
+    if body not in ("anny", "smplx"):
+        raise UnknownBodyModelError("model", body, ("anny", "smplx"))
+    if body == "anny":
+        return BodyConfig()
+    if gender not in ("neutral", "male", "female"):
+        raise BodyModelError(f"--gender {gender}: use neutral, male or female")
+    if model_path is None:
+        raise BodyModelError("--body smplx needs --body-model-path: your SMPLX_<GENDER>.npz or the folder holding it")
+    path = str(Path(model_path).expanduser().resolve())
+    load_body("smplx", model_path=path, gender=gender)
+    return BodyConfig(name="smplx", smplx_model_path=path, smplx_gender=gender)
+
+def _retarget_anchors(anchors: Any, body_config: Any) -> Any:
+    """Anchors drawn on Anny as anchors of the `body_config` body: pose code, orientation, pelvis and joints."""
+    import dataclasses
+
+    import numpy as np
+
+    from scenemotion.body import body_from_config, load_body
+    from scenemotion.body.base import posed_body
+    from scenemotion.body.smplx_retarget import retarget_to_smplx
+
+    target = body_from_config(body_config)
+    retarget = retarget_to_smplx(load_body("anny", body_config.topology, phenotype=body_config.phenotype()), target)
+    k, n = anchors.pose.shape[:2]
+    pose, orient, transl = retarget(anchors.pose.reshape(k * n, -1), anchors.global_orient.reshape(k * n, 6),
+                                    anchors.transl.reshape(k * n, 3))
+    joints, _ = posed_body(target, pose, orient, transl)
+    return dataclasses.replace(anchors, pose=pose.reshape(k, n, -1), global_orient=orient.reshape(k, n, 6),
+                               transl=transl.reshape(k, n, 3), joints=np.asarray(joints).reshape(k, n, -1, 3),
+                               meta={**anchors.meta, "body_model": target.model_id, "retargeted_from": "anny"})
+
+
 #: the `--seal-holes` option of the commands that preprocess scenes
 SEAL_OPTION = typer.Option(DEFAULT_PREPROCESS.seal_holes_m, "--seal-holes", help="Openings up to this diameter "
                            "(metres) in walls and floors do not join the room to what is behind them (scan holes).")
@@ -193,6 +241,9 @@ def anchors_command(
     no_optimize: bool = typer.Option(False, "--no-optimize", help="Skip the L-BFGS anchor optimisation."),
     up: str = typer.Option("z", "--up", help="Up axis of the input file: z or y."),
     cache: str = cache_option(),
+    body: str = BODY_OPTION,
+    body_model_path: Path = BODY_PATH_OPTION,
+    gender: str = GENDER_OPTION,
 ) -> None:
     """Stage 1: sample human-scene interaction anchors for ACTIONS in SCENE (pose CVAE, placement, R, L-BFGS)."""
     import numpy as np
@@ -203,6 +254,7 @@ def anchors_command(
     from scenemotion.geometry.preprocess import preprocess_scene
     from scenemotion.render.anchors import plot_anchors
 
+    body_config = _body_config(body, body_model_path, gender)
     config = DEFAULT_ANCHORS.replace(refiner=not no_refiner, optimize=not no_optimize,
                                      **({"checkpoint_dir": str(checkpoints)} if checkpoints else {}))
     models = load_models(config.checkpoint_dir, refiner=config.refiner)
@@ -210,6 +262,8 @@ def anchors_command(
     pre = preprocess_scene(scene, DEFAULT_PREPROCESS.replace(up=_up_axis(up)), cache_root=cache)
     wanted, targets = resolve_targets(pre, tokens, scene)
     result = sample_anchors(pre, wanted, samples, seed, config, models=models, scene_name=str(scene), targets=targets)
+    if body_config.name != "anny":  # drawn and placed on Anny (the networks' body), then retargeted
+        result = _retarget_anchors(result, body_config)
     npz, js = result.save(out)
     png = plot_anchors(pre, result.actions, result.joints, result.transl, result.yaw, out / "anchors.png",
                        title=f"{scene.name}: {actions} (seed {seed})")
@@ -285,6 +339,9 @@ def populate_command(
     glb_full_body: bool = typer.Option(False, "--glb-full-body", help="Skin the full-resolution body in motion.glb."),
     no_bvh: bool = typer.Option(False, "--no-bvh", help="Skip motion.bvh."),
     seal_holes: float = SEAL_OPTION,
+    body: str = BODY_OPTION,
+    body_model_path: Path = BODY_PATH_OPTION,
+    gender: str = GENDER_OPTION,
 ) -> None:
     """The whole pipeline: people doing ACTIONS in SCENE — anchors, paths, completed and optimised motion."""
     import time
@@ -293,6 +350,7 @@ def populate_command(
     from scenemotion.pipeline.populate import populate
 
     config = DEFAULT_POPULATE.replace(
+        body=_body_config(body, body_model_path, gender),
         preprocess=DEFAULT_PREPROCESS.replace(up=_up_axis(up), seal_holes_m=seal_holes), plan_method=plan_method,
         completion_method=completion_method, optimize=not no_optimize, export_vertices=export_vertices,
         preview=not no_preview, glb=not no_glb, glb_room=glb_room, glb_format=glb_format, glb_full_body=glb_full_body,
@@ -409,6 +467,9 @@ def collection_command(
     dask_tls_cert: Path = typer.Option(None, "--dask-tls-cert", help="This client's TLS certificate (PEM)."),
     dask_tls_key: Path = typer.Option(None, "--dask-tls-key", help="This client's TLS private key (PEM)."),
     seal_holes: float = SEAL_OPTION,
+    body: str = BODY_OPTION,
+    body_model_path: Path = BODY_PATH_OPTION,
+    gender: str = GENDER_OPTION,
 ) -> None:
     """Populate many rooms on Dask workers, one room per unit of work, cached and resumable (Prefect).
 
@@ -417,7 +478,10 @@ def collection_command(
     with _orchestration():
         from flows.collection import check_collection, run_collection
         from flows.runtime import dask_security, run_stoppable, server_auth
+    body_config = _body_config(body, body_model_path, gender)
     overrides = {"optimize": not no_optimize, "preview": not no_preview, "glb": not no_glb,
+                 **({"body": {"name": body_config.name, "smplx_model_path": body_config.smplx_model_path,
+                              "smplx_gender": body_config.smplx_gender}} if body_config.name != "anny" else {}),
                  **({"preprocess": {"seal_holes_m": seal_holes}} if seal_holes != DEFAULT_PREPROCESS.seal_holes_m
                     else {})}
     ckpt = str(checkpoints) if checkpoints else None

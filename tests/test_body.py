@@ -7,9 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
+from smplx_model import fabricate_smplx_npz
 
 from scenemotion.body import load_body, pose_code
 from scenemotion.body.anny_body import AnnyBody, data_path, read_arrays
@@ -217,30 +217,6 @@ def test_a_non_default_phenotype_is_built_with_anny_and_cached(tmp_path: Path, m
 
 
 # ---- SMPL-X adapter ----------------------------------------------------------------------------
-
-SMPLX_PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 15, 15, 15,
-                 20, 25, 26, 20, 28, 29, 20, 31, 32, 20, 34, 35, 20, 37, 38,
-                 21, 40, 41, 21, 43, 44, 21, 46, 47, 21, 49, 50, 21, 52, 53]
-
-
-def fabricate_smplx_npz(path: Path, seed: int = 0, n_vert: int = 10475, n_face: int = 20908) -> Path:
-    """A file in the SMPL-X npz layout (the arrays `smplx.SMPLX` reads) filled with random values."""
-    rng = np.random.default_rng(seed)
-    joints = len(SMPLX_PARENTS)
-    weights = rng.random((n_vert, joints)) ** 8
-    regressor = rng.random((joints, n_vert))
-    kintree = np.stack([np.array(SMPLX_PARENTS) % 2**32, np.arange(joints)]).astype(np.int64)
-    np.savez(path,
-             v_template=rng.uniform([-0.5, -1.2, -0.2], [0.5, 0.6, 0.2], (n_vert, 3)).astype(np.float32),
-             f=rng.integers(0, n_vert, (n_face, 3)).astype(np.uint32),
-             shapedirs=rng.normal(0, 1e-2, (n_vert, 3, 20)).astype(np.float32),  # 10 betas + 10 expressions
-             posedirs=rng.normal(0, 1e-3, (n_vert, 3, 9 * (joints - 1))).astype(np.float32),
-             J_regressor=(regressor / regressor.sum(1, keepdims=True)).astype(np.float32),
-             kintree_table=kintree, weights=(weights / weights.sum(1, keepdims=True)).astype(np.float32),
-             hands_componentsl=rng.normal(size=(45, 45)), hands_componentsr=rng.normal(size=(45, 45)),
-             hands_meanl=rng.normal(0, 0.2, 45), hands_meanr=rng.normal(0, 0.2, 45),
-             lmk_faces_idx=rng.integers(0, n_face, 51), lmk_bary_coords=rng.dirichlet(np.ones(3), 51))
-    return path
 
 
 @pytest.fixture(scope="module")

@@ -8,6 +8,7 @@ import json
 import math
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -199,6 +200,19 @@ def test_cli_without_a_corpus_says_to_build_one(tmp_path) -> None:
         folder_rooms(tmp_path)
 
 
+def _same_numbers(a: Any, b: Any, rel: float = 1e-7) -> bool:
+    """Equal structure, keys, strings and integers, and floats within `rel`: FD's covariance products and
+    matrix square root round differently with 1 BLAS thread (a Dask worker) than with 2 (this process under
+    `make`, OMP_NUM_THREADS=2) — measured 2e-9 relative; with OMP_NUM_THREADS=1 here they are bit-equal."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same_numbers(a[k], b[k], rel) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same_numbers(x, y, rel) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float):
+        return a == pytest.approx(b, rel=rel, abs=1e-12)
+    return type(a) is type(b) and a == b
+
+
 @pytest.mark.slow
 def test_the_evaluate_flow_on_dask_pools_the_same_numbers_and_reruns_from_cache(corpus, quick_run, prefect_server,
                                                                                  tmp_path) -> None:
@@ -211,7 +225,7 @@ def test_the_evaluate_flow_on_dask_pools_the_same_numbers_and_reruns_from_cache(
     assert state.is_completed(), state.message
     flowed = json.loads((tmp_path / "eval" / "results.json").read_text())
     for table in ("table1", "table2", "table3"):
-        assert flowed[table]["rows"] == json.loads(json.dumps(results[table]["rows"])), table
+        assert _same_numbers(flowed[table]["rows"], json.loads(json.dumps(results[table]["rows"]))), table
     again = run_evaluate(workers=2, **params)
     from prefect.client.orchestration import get_client
     from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterId

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from smplx_model import fabricate_smplx_npz
 
 from scenemotion.body import pose_code
 from scenemotion.datasets.prox import CORPUS_LABELS, list_recordings, load_prox, load_prox_scene, read_fit
@@ -18,30 +19,7 @@ from scenemotion.errors import MotionFileError
 
 smplx = pytest.importorskip("smplx")
 
-SMPLX_PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 15, 15, 15,
-                 20, 25, 26, 20, 28, 29, 20, 31, 32, 20, 34, 35, 20, 37, 38,
-                 21, 40, 41, 21, 43, 44, 21, 46, 47, 21, 49, 50, 21, 52, 53]
 RECORDINGS = ("Box_00001_01", "Box_00002_03")
-
-
-def fabricate_smplx_npz(path: Path, seed: int = 0, n_vert: int = 10475, n_face: int = 20908) -> Path:
-    """A file in the SMPL-X npz layout (the arrays `smplx.SMPLX` reads) with random values (as tests/test_body.py)."""
-    rng = np.random.default_rng(seed)
-    joints = len(SMPLX_PARENTS)
-    weights = rng.random((n_vert, joints)) ** 8
-    regressor = rng.random((joints, n_vert))
-    np.savez(path,
-             v_template=rng.uniform([-0.5, -1.2, -0.2], [0.5, 0.6, 0.2], (n_vert, 3)).astype(np.float32),
-             f=rng.integers(0, n_vert, (n_face, 3)).astype(np.uint32),
-             shapedirs=rng.normal(0, 1e-2, (n_vert, 3, 20)).astype(np.float32),
-             posedirs=rng.normal(0, 1e-3, (n_vert, 3, 9 * (joints - 1))).astype(np.float32),
-             J_regressor=(regressor / regressor.sum(1, keepdims=True)).astype(np.float32),
-             kintree_table=np.stack([np.array(SMPLX_PARENTS) % 2**32, np.arange(joints)]).astype(np.int64),
-             weights=(weights / weights.sum(1, keepdims=True)).astype(np.float32),
-             hands_componentsl=rng.normal(size=(45, 45)), hands_componentsr=rng.normal(size=(45, 45)),
-             hands_meanl=rng.normal(0, 0.2, 45), hands_meanr=rng.normal(0, 0.2, 45),
-             lmk_faces_idx=rng.integers(0, n_face, 51), lmk_bary_coords=rng.dirichlet(np.ones(3), 51))
-    return path
 
 
 def random_fit(rng: np.random.Generator, betas: np.ndarray) -> dict[str, np.ndarray]:

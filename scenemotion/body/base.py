@@ -61,6 +61,11 @@ class BodyModel(torch.nn.Module, abc.ABC):
         return 6 * len(self.bone_names)
 
     @property
+    def model_id(self) -> str:
+        """What the output files name this body by (`body_model`): `<name>/<topology>`; SMPL-X `smplx/<gender>`."""
+        return f"{self.name}/{self.topology}"
+
+    @property
     def num_vertices(self) -> int:
         return int(self.rest_vertices.shape[0])
 

@@ -10,6 +10,8 @@ eyes and expression stay neutral; `betas` default to the mean shape.
 
 from __future__ import annotations
 
+import pickle
+import zipfile
 from pathlib import Path
 
 import torch
@@ -69,11 +71,12 @@ class SMPLXBody(BodyModel):
         try:
             self.layer = smplx.SMPLXLayer(model_path=str(path), gender=gender, num_betas=num_betas, use_pca=False,
                                           flat_hand_mean=not mean_hands, ext=path.suffix.lstrip("."), dtype=dtype)
-        except (KeyError, ValueError, OSError, EOFError) as exc:
+        except (KeyError, ValueError, OSError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile) as exc:
             raise BodyModelError(f"{path}: not a readable SMPL-X model ({type(exc).__name__}: {exc}); "
                                  "use the SMPLX_<GENDER>.npz of the official release") from exc
         self.layer.requires_grad_(False)
         self.topology = "smplx"
+        self.gender = gender
         self.model_file = str(path)
         self.joint_names = tuple(JOINT_NAMES[:NUM_SKELETON_JOINTS])
         self.parents = tuple([-1] + [int(p) for p in self.layer.parents[1:NUM_SKELETON_JOINTS]])
@@ -107,6 +110,11 @@ class SMPLXBody(BodyModel):
             self.rest_vertices = zero.vertices[0] + lift
             self.rest_joints = zero.joints[0] + lift
         self.to(device)
+
+    @property
+    def model_id(self) -> str:
+        """`smplx/<gender>`: the mesh is one topology, the gender picks the model file."""
+        return f"smplx/{self.gender}"
 
     def forward_rotmats(self, local: Tensor, root: Tensor, transl: Tensor,
                         vertex_ids: Tensor | None = None) -> BodyOutput:

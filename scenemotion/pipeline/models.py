@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 from scenemotion.anchors.checkpoints import POSE_MODEL, REFINER_MODEL, TRAIN_HINT, AnchorModels, load_models
-from scenemotion.body import body_from_config
+from scenemotion.body import body_from_config, load_body
 from scenemotion.body.base import BodyModel
 from scenemotion.completion.checkpoints import checkpoint_path, load_completion
+from scenemotion.completion.inference import CompletedMotion
 from scenemotion.completion.model import MotionCompletion
 from scenemotion.config import DEFAULT_POPULATE, PopulateConfig
 from scenemotion.digest import sha256_file, sha256_json
@@ -28,19 +31,43 @@ STAGE_CHECKPOINTS: dict[str, tuple[str, ...]] = {
 
 @dataclass
 class PipelineModels:
-    """The body and the networks of stages 1–3; `digests` (model name → sha256 of its checkpoint) enter cache keys."""
+    """The body and the networks of stages 1–3; `digests` (model name → sha256 of its checkpoint) enter cache keys.
+
+    `body` is the body of the outputs, the optimisation and the metrics; `network_body` the one whose pose
+    code the networks speak (Anny), used by stages 1 and 3, whose result `retarget` maps onto `body` when
+    they differ (`--body smplx`: `body.smplx_retarget`)."""
 
     body: BodyModel
     anchors: AnchorModels
     mapper: NeuralMapper | None
     completion: MotionCompletion | None
     digests: dict[str, str]
+    network_body: BodyModel | None = None  #: None: `body` itself
+    retarget: Callable[..., tuple] | None = None  #: (pose, global_orient, transl) of network_body -> of body
+
+    @property
+    def stage_body(self) -> BodyModel:
+        """The body stages 1 and 3 pose (the networks' training body)."""
+        return self.network_body if self.network_body is not None else self.body
+
+    def output_motion(self, motion: CompletedMotion) -> CompletedMotion:
+        """A completed motion of `stage_body` as a motion of `body` (itself when they are the same)."""
+        if self.retarget is None:
+            return motion
+        pose, orient, transl = self.retarget(motion.pose, motion.global_orient, motion.transl)
+        return dataclasses.replace(motion, pose=pose, global_orient=orient, transl=transl)
 
 
 def load_pipeline_models(config: PopulateConfig = DEFAULT_POPULATE) -> PipelineModels:
     """Load only what `config` uses: the Neural Mapper for `plan_method="neural"`, the completion
     networks unless `completion_method="linear"`. A missing checkpoint raises CheckpointError."""
     body = body_from_config(config.body)
+    network_body, retarget = None, None
+    if body.name != "anny":  # the networks were trained on Anny's pose code: run them there, retarget after
+        from scenemotion.body.smplx_retarget import retarget_to_smplx
+
+        network_body = load_body("anny", config.body.topology, phenotype=config.body.phenotype())
+        retarget = retarget_to_smplx(network_body, body)
     anchors = load_models(config.anchors.checkpoint_dir, refiner=config.anchors.refiner)
     digests = dict(anchors.digests or {})
     mapper = None
@@ -51,7 +78,8 @@ def load_pipeline_models(config: PopulateConfig = DEFAULT_POPULATE) -> PipelineM
     if config.completion_method != "linear":
         completion, sha = load_completion(config.completion.checkpoint_dir)
         digests["completion"] = sha
-    return PipelineModels(body=body, anchors=anchors, mapper=mapper, completion=completion, digests=digests)
+    return PipelineModels(body=body, anchors=anchors, mapper=mapper, completion=completion, digests=digests,
+                          network_body=network_body, retarget=retarget)
 
 
 def checkpoint_files(config: PopulateConfig = DEFAULT_POPULATE) -> dict[str, Path]:

@@ -85,10 +85,10 @@ def motion_arrays(result: SampleResult, body: BodyModel, export_vertices: bool) 
            "anchor_frames": result.completed.anchor_frames.astype(np.int64), "path": path.astype(np.float32),
            "path_starts": breaks.astype(np.int64), "frame_actions": result.completed.frame_actions.astype(str),
            "seam_frames": result.completed.seam_frames.astype(np.int64),
-           "body_model": np.array(f"{body.name}/{body.topology}"), "seed": np.int64(result.seed),
+           "body_model": np.array(body.model_id), "seed": np.int64(result.seed),
            "joint_parents": np.array([-1, *body.parents[1:]], dtype=np.int64),
            "conventions": np.array(conventions_json(body.joint_names, body.parents, result.completed.fps,
-                                                    f"{body.name}/{body.topology}"))}
+                                                    body.model_id))}
     if export_vertices:
         out["vertices"] = result.vertices
         out["faces"] = body.faces.numpy().astype(np.int32)
@@ -144,9 +144,15 @@ def _writers(result: SampleResult, pre: PreprocessedScene, config: PopulateConfi
                                                faces, result.completed.anchor_frames, result.anchors.actions,
                                                title=title, fps=result.completed.fps,
                                                global_orient=result.final.global_orient))
-    if config.glb:
+    if body.name == "smplx":
+        from scenemotion.body.smplx_retarget import amass_arrays, write_amass_npz
+
+        amass = amass_arrays(body, result.final.pose, result.final.global_orient, result.final.transl,
+                             result.completed.fps)
+        writers.append(lambda d: write_amass_npz(d / "motion_amass.npz", amass))
+    if config.glb and (config.glb_format == "morph" or "glb" in rigs):
         writers.append(_glb_writer(result, config, body, rigs.get("glb"), scene_mesh))
-    if config.bvh:
+    if config.bvh and "body" in rigs:
         from scenemotion.render.bvh_export import write_bvh
 
         final = result.final
@@ -158,6 +164,10 @@ def _writers(result: SampleResult, pre: PreprocessedScene, config: PopulateConfi
 def _rigs(config: PopulateConfig, body: BodyModel) -> dict[str, Any]:
     """The skin rigs the writers need: "body" (BVH, and the glTF by default) and "glb" (the glTF's mesh)."""
     if not (config.bvh or (config.glb and config.glb_format == "skinned")):
+        return {}
+    if body.name != "anny":
+        log.warning("%s: skinned motion.glb and motion.bvh are written for Anny's skeleton only; skipped "
+                    "(motion_amass.npz holds the SMPL-X motion)", body.model_id)
         return {}
     from scenemotion.render.skinned import rig_from_body
 
@@ -187,13 +197,14 @@ def write_outputs(out: Path, scene_file: Path, scene_id: str, sequence_id: str, 
                   samples: list[SampleResult], pre: PreprocessedScene, config: PopulateConfig,
                   body: BodyModel) -> list[SampleResult]:
     """Every sample folder and the frame table of one sequence; returns the samples with their folders."""
+    rigs = _rigs(config, body)
+    glb = config.glb and (config.glb_format == "morph" or "glb" in rigs)
     mesh = None
-    if config.glb and config.glb_room == "embed":
+    if glb and config.glb_room == "embed":
         sc = load_scene(scene_file, config.preprocess.up)
         mesh = trimesh.Trimesh(sc.vertices, sc.faces, process=False)
-    elif config.glb and samples:
+    elif glb and samples:
         ensure_room_glb(out, scene_file, scene_id, pre.scene_digest, config)
-    rigs = _rigs(config, body)
     folder = sequence_folder(out, scene_id, sequence_id)
     started = time.time()
     for stale in (folder, frames_file(out, scene_id, sequence_id).parent):
@@ -210,7 +221,7 @@ def write_outputs(out: Path, scene_file: Path, scene_id: str, sequence_id: str, 
                                                "joints": r.joints, "frame_actions": r.completed.frame_actions,
                                                **r.frames}
                                               for r in written],
-                 {"fps": config.completion.fps, "body_model": f"{body.name}/{body.topology}",
+                 {"fps": config.completion.fps, "body_model": body.model_id,
                   "joint_names": list(body.joint_names), "joint_parents": list(body.parents), "scene_id": scene_id,
                   "actions": list(actions)})
     return written

@@ -94,9 +94,13 @@ def walking_gait(pre: PreprocessedScene, body: BodyModel, joints: np.ndarray, fr
     of the steady walking of a motion (`metrics.gait.steady_walking`)."""
     floor_z = float(pre.floor.floor_z)
     rest = body.rest_joints.detach().cpu().numpy()
-    labels = steady_walking(joints, frame_actions, body.joint_names, fps, floor_z, float(body.rest_transl[2]))
-    summary = summarize_gait(motion_gait_stats(joints, labels, body.joint_names, fps, floor_z,
-                                               leg_length_m(body.joint_names, rest)))
+    names = body.joint_names
+    if body.name == "smplx":  # the gait measures name Anny's joints: the SMPL-X joints at the same places
+        from scenemotion.body.smplx_retarget import ANNY_NAME_OF_SMPLX
+
+        names = tuple(ANNY_NAME_OF_SMPLX.get(n, n) for n in names)
+    labels = steady_walking(joints, frame_actions, names, fps, floor_z, float(body.rest_transl[2]))
+    summary = summarize_gait(motion_gait_stats(joints, labels, names, fps, floor_z, leg_length_m(names, rest)))
     return {k: (round(float(summary[k]), 5) if np.isfinite(summary[k]) else None) for k in REPORT_GAIT}
 
 

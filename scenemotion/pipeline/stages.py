@@ -111,7 +111,7 @@ def anchors(ctx: StageContext) -> StageRef:
             seed = base if attempt == 0 else derive_seed(base, "retry", attempt)
             try:
                 drawn = sample_anchors(pre, actions, 1, seed, job.config.anchors, models=models.anchors,
-                                       body=models.body, scene_name=job.scene,
+                                       body=models.stage_body, scene_name=job.scene,
                                        reachable=lambda xy: approaches.reachable(xy, region), targets=targets)
             except NoPlacementError as exc:
                 if not exc.pose_dependent or attempt == ANCHOR_TRIES - 1:
@@ -138,15 +138,17 @@ def planning(ctx: StageContext) -> StageRef:
 
 
 def completion(ctx: StageContext) -> StageRef:
-    """Stage 3: the completed motion through the anchors along the paths, per sample."""
+    """Stage 3: the completed motion through the anchors along the paths, per sample, retargeted to the
+    output body when that is not the networks' (`PipelineModels.output_motion`)."""
     (anchors_, _), (paths, _) = ctx.result("anchors"), ctx.result("planning")
     pre, models, config, surface = ctx.scene, ctx.models, ctx.job.config, ctx.surface
 
     def one(k: int, s: int) -> Any:
         a = anchors_[k]
         states = anchor_states(a.actions, a.pose[0], a.global_orient[0], a.transl[0])
-        return complete_sequence(pre, states, paths[k], models.completion, models.anchors.pose, models.body,
-                                 config.completion, stage_seed(s, "completion"), config.completion_method, surface)
+        return models.output_motion(complete_sequence(
+            pre, states, paths[k], models.completion, models.anchors.pose, models.stage_body, config.completion,
+            stage_seed(s, "completion"), config.completion_method, surface))
 
     result, seconds = _per_sample(ctx, "completion", one, paths)
     return _save(ctx, "completion", result, seconds)
