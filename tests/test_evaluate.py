@@ -37,6 +37,7 @@ def quick_run(corpus, tmp_path_factory):
     return results, out
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_quick_evaluation_writes_results_markdown_and_plots(quick_run) -> None:
     results, out = quick_run
     on_disk = json.loads((out / "results.json").read_text())
@@ -52,6 +53,7 @@ def test_quick_evaluation_writes_results_markdown_and_plots(quick_run) -> None:
     assert all(r["split"] == "test" for r in results["rooms"]) and results["has_reference"]
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_every_table_has_every_method_with_sane_values(quick_run) -> None:
     results, _ = quick_run
     s = results["settings"]
@@ -111,6 +113,7 @@ def folder_run(corpus, tmp_path_factory):
     return run, rooms, out
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_the_same_seed_gives_the_same_numbers_and_another_seed_other_paths(quick_run, folder_run, corpus,
                                                                            tmp_path) -> None:
     """The folder run evaluates the same mesh with the same seed: Tables 1 and 3 (its w/o-reference cells) match
@@ -174,6 +177,7 @@ def test_settings_digest_counts_and_checks() -> None:
         aggregate([{"kind": "room", "settings_digest": "a"}, {"kind": "room", "settings_digest": "b"}])
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_cli_evaluates_a_folder_of_meshes_without_reference(folder_run) -> None:
     run, rooms, out = folder_run
     assert run.exit_code == 0, run.output

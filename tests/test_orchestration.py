@@ -69,6 +69,8 @@ def test_a_broken_room_is_reported_and_the_others_finish(first, rooms) -> None:
         assert report["scenes"][room.stem]["status"] == "ok"
         assert (out / room.stem / "sit-stand_seed3" / "sample_0" / "motion.npz").is_file()
     assert all(n == {"cached": 0, "computed": 3} for n in summary["stages"].values())
+    page = (out / "index.html").read_text()  # the dataset browser lists the failed room with its error too
+    assert all(room.stem in page for room in rooms[:3]) and "broken.ply" in page
 
 
 def test_outputs_match_a_direct_library_run_with_the_same_seed(first, rooms, tmp_path) -> None:
@@ -148,6 +150,8 @@ def test_generate_dataset_writes_a_versioned_dataset_and_a_rerun_keeps_the_versi
     frames = sum(pq.read_metadata(base / version / f["path"]).num_rows for f in manifest["files"])
     assert frames == manifest["counts"]["frames"] == sum(s["frames"] for s in samples)
     assert manifest["inputs"]["checkpoints"] and len(manifest["inputs"]["scenes"]) == 2
+    page = (base / version / "index.html").read_text()  # the dataset browser, written before the manifest
+    assert "bedroom_0" in page and "living_0" in page
     again = run_on_dask(generate_dataset, params, workers=2)
     assert again.is_completed()
     assert (base / "LATEST").read_text().strip() == version

@@ -276,6 +276,32 @@ def test_cli_plan_writes_paths_and_png_and_reports_unreachable(table_room, tmp_p
     assert bad.exit_code == 2 and "no walkable route from (0.50, 1.50) to (30.00, 1.50)" in bad.output
 
 
+def test_a_plan_goal_inside_furniture_stops_at_the_nearest_walkable_cell_and_says_so(table_room, tmp_path) -> None:
+    """`plan --to` the middle of the table (issue 16): the path ends on the nearest walkable cell beside it,
+    paths.json keeps the asked-for point and the distance, and no path point lies on the table."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from scenemotion.cli import app
+
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["plan", str(table_room), "--from", "0.5,1.5", "--to", "2.0,1.5", "--paths", "2",
+                                      "--method", "standard", "--out", str(out), "--cache", str(tmp_path / "cache")])
+    assert result.exit_code == 0, result.output
+    listed = json.loads((out / "paths.json").read_text())["paths"]
+    data = np.load(out / "paths.npz")
+    table_lo, table_hi = np.array([1.4, 1.1]), np.array([2.6, 1.9])  # conftest.table((2, 1.5)): 1.2 x 0.8 m
+    for i, p in enumerate(listed):
+        assert p["requested_goal"] == [2.0, 1.5] and "requested_start" not in p
+        xy = data[f"path_{i}"][:, :2]
+        assert p["goal_moved_m"] == pytest.approx(np.linalg.norm(xy[-1] - [2.0, 1.5]), abs=1e-3)
+        assert 0.4 <= p["goal_moved_m"] <= 1.3  # out of the table and its 0.2 m body radius, within the snap
+        on_table = np.all((xy > table_lo - 0.1) & (xy < table_hi + 0.1), axis=1)
+        assert not on_table.any(), xy[on_table]
+        assert p["min_clearance_m"] >= 0.2 - 0.05
+
+
 def test_cached_decoder_context_gives_the_same_feasibility() -> None:
     torch.manual_seed(0)
     mapper = NeuralMapper(n_bps=64, hidden=64)

@@ -113,6 +113,7 @@ def test_anchor_frames_put_the_body_at_its_anchors(run) -> None:
         assert list(z["frame_actions"][f]) == list(ACTIONS)
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_the_same_seed_reproduces_every_file_byte_for_byte(run, config, models, tmp_path) -> None:
     _, out, cache = run
     populate(ROOM, ACTIONS, 2, 7, config, out=tmp_path, cache_root=str(cache), models=models)
