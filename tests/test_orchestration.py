@@ -109,6 +109,7 @@ def _own_copy(first, tmp_path) -> tuple[Path, Path]:
     return tmp_path / "out", tmp_path / "cache"
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_replacing_one_checkpoint_recomputes_exactly_the_stages_downstream(first, rooms, tmp_path) -> None:
     out, cache = _own_copy(first, tmp_path)
     ckpt = tmp_path / "checkpoints"
@@ -135,6 +136,7 @@ def test_replacing_one_checkpoint_recomputes_exactly_the_stages_downstream(first
         == report["checkpoints"]["neural_mapper"]
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_generate_dataset_writes_a_versioned_dataset_and_a_rerun_keeps_the_version(first, rooms, tmp_path) -> None:
     _, _, _, cache = first
     params = dict(root=str(tmp_path / "datasets"), name="unit", scenes=[str(r) for r in rooms[:2]], actions=ACTIONS,

@@ -119,6 +119,7 @@ def test_each_bad_input_raises_its_own_error_naming_the_file(tmp_path, room_mesh
         assert words in str(info.value), name
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_cli_prints_one_line_exits_2_and_writes_no_cache_entry_for_each_bad_input(tmp_path, room_mesh):
     cache = tmp_path / "cache"
     for name, (path, _, words) in _bad_inputs(tmp_path, room_mesh).items():

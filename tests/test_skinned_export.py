@@ -155,7 +155,8 @@ def test_frames_are_labelled_with_transitions_where_the_pelvis_goes_up(npz) -> N
 
 def test_the_label_rule_names_getting_up_and_down_for_each_action() -> None:
     walk = ["walk"] * 4
-    assert [list(p) for p in path_labels("sit", "lie", 3, 4)] == [["sit_to_stand"] * 4, walk, ["stand_to_lie"] * 4]
+    assert [list(p) for p in path_labels("sit", "lie", 3, 4)] == [["sit_to_stand"] * 4, walk,
+                                                                  ["stand_to_sit"] * 2 + ["sit_to_lie"] * 2]
     assert [list(p) for p in path_labels("lie", "stand", 2, 4)] == [["lie_to_sit"] * 2 + ["sit_to_stand"] * 2, walk]
     assert [list(p) for p in path_labels("stand", "squat", 1, 5)] == [["stand_to_squat"] * 5]
     assert [list(p) for p in path_labels("sit", "sit", 1, 5)] == [["sit_to_stand"] * 3 + ["stand_to_sit"] * 2]

@@ -116,6 +116,7 @@ def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
                           timeout=timeout)
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_populate_with_smplx_writes_smplx_outputs(model_dir: Path, tmp_path: Path):
     """`populate --body smplx` on the shipped bedroom: motion.npz in SMPL-X (126 code, 55 joints,
     `smplx/neutral`), motion_amass.npz reproducing its joints through `smplx`, no Anny-only writers."""
@@ -139,7 +140,8 @@ def test_populate_with_smplx_writes_smplx_outputs(model_dir: Path, tmp_path: Pat
     assert np.abs(joints - m["joints"]).max() < 1e-3
 
 
-@pytest.mark.parametrize("command", ["populate", "anchors", "collection"])
+@pytest.mark.parametrize("command", ["populate", pytest.param("anchors", marks=pytest.mark.slow),
+                                     pytest.param("collection", marks=pytest.mark.slow)])
 def test_a_missing_smplx_model_is_one_line_and_exit_2(command: str, tmp_path: Path):
     """Before anything runs: the path named, the expected file named, no traceback, exit code 2."""
     missing = tmp_path / "no_such_models"

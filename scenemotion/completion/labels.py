@@ -8,7 +8,8 @@
   `lie_to_sit` over its first half and `sit_to_stand` over its second, the route the corpus takes
   (`datasets/corpus/bedside.py`: lie → lie_to_sit → sit → sit_to_stand);
 - the completed piece that reaches such an anchor: the getting-down transition, `stand_to_sit`,
-  `stand_to_lie`, `stand_to_squat`;
+  `stand_to_squat`; lying down is `stand_to_sit` over its first half and `sit_to_lie` over its second,
+  as the corpus lies down (`stand_to_lie` stays in the label set for other data, never used here);
 - every other piece (the walk along the planned path, between intermediate walk anchors): the
   intermediate action, `walk`.
 
@@ -30,7 +31,7 @@ UPRIGHT_ACTIONS = ("stand", "walk")
 #: labels of the piece that leaves a non-upright anchor, spread evenly over its frames
 GET_UP = {"sit": ("sit_to_stand",), "squat": ("squat_to_stand",), "lie": ("lie_to_sit", "sit_to_stand")}
 #: labels of the piece that reaches a non-upright anchor
-GET_DOWN = {"sit": ("stand_to_sit",), "squat": ("stand_to_squat",), "lie": ("stand_to_lie",)}
+GET_DOWN = {"sit": ("stand_to_sit",), "squat": ("stand_to_squat",), "lie": ("stand_to_sit", "sit_to_lie")}
 
 
 def _spread(labels: Sequence[str], n: int) -> np.ndarray:

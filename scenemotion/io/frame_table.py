@@ -53,7 +53,7 @@ def frame_metadata(meta: dict[str, Any]) -> dict[bytes, bytes]:
     parents = meta.get("joint_parents")
     if parents is not None:
         conv = conventions(names, parents, float(meta["fps"]), str(meta["body_model"]))
-    else:  # outputs.py does not pass the skeleton yet: everything but the parents
+    else:  # a caller without the skeleton (outputs.py passes it): everything but the parents
         conv = {"format": CONVENTIONS_FORMAT, **WORLD, "fps": float(meta["fps"]), "body_model": str(meta["body_model"]),
                 "joint_names": names, "root_joint": f"{names[0]} (the pelvis)" if names else None}
     return json_metadata({"format": FRAME_TABLE_FORMAT, **meta, "conventions": conv})
