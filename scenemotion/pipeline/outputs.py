@@ -173,11 +173,17 @@ def _rigs(config: PopulateConfig, body: BodyModel) -> dict[str, Any]:
 
     rigs = {"body": rig_from_body(body)}
     rigs["glb"] = rigs["body"]
-    if config.glb and config.glb_full_body and body.name == "anny" and config.body.export_topology != body.topology:
+    if config.glb and config.glb_full_body and config.body.export_topology != body.topology:
         from scenemotion.body.factory import body_from_config
 
         rigs["glb"] = rig_from_body(body_from_config(config.body, export=True))
     return rigs
+
+
+def _scene_mesh(scene_file: Path, up: str) -> trimesh.Trimesh:
+    """The scene as the glTF writers take it: its z-up vertices and faces, unprocessed."""
+    sc = load_scene(scene_file, up)
+    return trimesh.Trimesh(sc.vertices, sc.faces, process=False)
 
 
 def ensure_room_glb(out: Path, scene_file: Path, scene_id: str, scene_sha256: str, config: PopulateConfig) -> Path:
@@ -187,8 +193,7 @@ def ensure_room_glb(out: Path, scene_file: Path, scene_id: str, scene_sha256: st
     path = Path(out) / scene_id / ROOM_FILE
     source = room_source(scene_sha256, Path(scene_file).name, config.preprocess.up)
     if not room_is_current(path, source):
-        sc = load_scene(scene_file, config.preprocess.up)
-        write_room_glb(path, trimesh.Trimesh(sc.vertices, sc.faces, process=False), source)
+        write_room_glb(path, _scene_mesh(scene_file, config.preprocess.up), source)
         log.info("wrote %s", path)
     return path
 
@@ -201,8 +206,7 @@ def write_outputs(out: Path, scene_file: Path, scene_id: str, sequence_id: str, 
     glb = config.glb and (config.glb_format == "morph" or "glb" in rigs)
     mesh = None
     if glb and config.glb_room == "embed":
-        sc = load_scene(scene_file, config.preprocess.up)
-        mesh = trimesh.Trimesh(sc.vertices, sc.faces, process=False)
+        mesh = _scene_mesh(scene_file, config.preprocess.up)
     elif glb and samples:
         ensure_room_glb(out, scene_file, scene_id, pre.scene_digest, config)
     folder = sequence_folder(out, scene_id, sequence_id)

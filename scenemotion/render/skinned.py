@@ -102,7 +102,7 @@ def rig_from_body(body: BodyModel) -> SkinRig:
     ibm[:, :3, 3] = -np.einsum("jab,jb->ja", rots, heads)
     bones = {name: k for k, name in enumerate(body.bone_names)}
     local_bone = tuple(-1 if j == 0 else bones.get(name, -1) for j, name in enumerate(body.joint_names))
-    return SkinRig(f"{body.name}/{body.topology}", tuple(body.joint_names), parents, offsets, verts,
+    return SkinRig(body.model_id, tuple(body.joint_names), parents, offsets, verts,
                    body.faces.cpu().numpy().astype(np.int64), f64(body.skin_weights), ibm, local_bone)
 
 
