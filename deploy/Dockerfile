@@ -37,7 +37,7 @@ COPY scenemotion ./scenemotion
 COPY tasks ./tasks
 COPY flows ./flows
 # editable: the library finds data/ (checkpoints, body) next to its source, as in a clone
-RUN pip install -c constraints.txt --extra-index-url https://download.pytorch.org/whl/cpu -e '.[orchestration]' ${EXTRA_PIP} \
+RUN pip install -c constraints.txt --extra-index-url https://download.pytorch.org/whl/cpu -e '.[orchestration,s3]' ${EXTRA_PIP} \
  && python -c "import torch; assert torch.version.cuda is None, 'a CUDA torch got in: ' + torch.__version__"
 
 # the shipped checkpoints, body model data and sample rooms (about 22 MB), and the deployment files

@@ -13,16 +13,24 @@ flow's final state is Failed and says how many rooms failed when any did.
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from prefect import flow
 from prefect.states import State
 
-from flows.common import collection_request, fan_out, final_state, populate_config, read_summary
+from flows.common import (
+    collection_request,
+    fan_out,
+    final_state,
+    local_output,
+    populate_config,
+    publish_root_files,
+    read_summary,
+    store_files,
+)
 from flows.runtime import ApiServer, dask_runner, local_workers, run_on_dask
 from flows.scene_root import configured_root
-from scenemotion.browse import write_browser
+from scenemotion.browse import browser_files, write_browser
 
 
 @flow(name="populate-collection", task_runner=dask_runner(), log_prints=True)
@@ -35,8 +43,10 @@ def populate_collection(scenes: list[str], actions: list[str] = ["sit,lie,stand"
     request = collection_request(scenes, actions, samples, seed, out, cache, populate_config(config, checkpoints), up,
                                  configured_root(scene_root))
     summary = fan_out(request)
-    print(f"{summary['scenes'] - summary['failed']} of {summary['scenes']} rooms ok; stages {summary['stages']}")
-    print(f"browser {write_browser(request.out)}")
+    print(f"{summary['scenes'] - summary['failed']} of {summary['scenes']} rooms ok")
+    page = write_browser(request.local_out, present=store_files(request))
+    publish_root_files(request, [str(p.relative_to(request.local_out)) for p in browser_files(request.local_out)])
+    print(f"browser {request.out}/{page.name}")
     return final_state(summary)
 
 
@@ -71,4 +81,4 @@ def run_collection(scenes: Sequence[str], actions: Sequence[str] | str, samples:
                   out=str(out), cache=cache, config=config, checkpoints=checkpoints, up=up)
     state = run_on_dask(populate_collection, params, workers, dask_address, keep_server, on_server, security,
                         server_host)
-    return state, read_summary(Path(out) / "collection.json", state)
+    return state, read_summary(local_output(str(out)) / "collection.json", state)

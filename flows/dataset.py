@@ -14,10 +14,20 @@ from typing import Any
 from prefect import flow
 from prefect.states import State
 
-from flows.common import collection_request, fan_out, final_state, populate_config
+from flows.common import (
+    collection_request,
+    fan_out,
+    final_state,
+    local_output,
+    output_root,
+    populate_config,
+    publish_root_files,
+    store_files,
+)
 from flows.runtime import dask_runner
 from flows.scene_root import configured_root
-from scenemotion.browse import write_browser
+from scenemotion.browse import browser_files, write_browser
+from scenemotion.io.publish import Publisher, is_remote
 from scenemotion.pipeline.dataset import dataset_version, write_manifest
 from scenemotion.pipeline.runner import with_scene_digest
 from tasks.common import fresh
@@ -34,7 +44,8 @@ def generate_dataset(root: str = "datasets", name: str = "scenemotion", scenes: 
                      checkpoints: str | None = None, up: str = "z", scene_root: str | None = None) -> State:
     """Populate `scenes` (or `rooms` new procedural rooms) into `<root>/<name>/<version>/` with a manifest;
     given scenes must lie under `scene_root` (or `$SCENEMOTION_SCENE_ROOT`) when one is set."""
-    base = Path(root).resolve() / name
+    base_uri = f"{output_root(root)}/{name}"
+    base = local_output(base_uri)  # the dataset's folder, or this machine's mirror of it in the store
     allowed = configured_root(scene_root) if scenes is not None else None  # rooms it makes itself are its own
     if scenes is None:
         kinds = [room_kinds[i % len(room_kinds)] for i in range(rooms)]
@@ -42,7 +53,13 @@ def generate_dataset(root: str = "datasets", name: str = "scenemotion", scenes: 
                                                                                      str(base / "rooms"))
                    for i, k in enumerate(kinds)]
         scenes = [f.result() for f in futures]
-    request = collection_request(scenes, actions, samples, seed, str(base), cache, populate_config(config, checkpoints),
+        if is_remote(base_uri):  # the rooms go to the store too: workers on other machines read them there
+            store = Publisher(base_uri)
+            made = [Path(s) for s in scenes]
+            store.put_files(base, [str(p.relative_to(base)) for m in made
+                                   for p in sorted(m.parent.glob(m.stem + ".*")) if p.is_file()])
+            scenes = [store.url(str(m.relative_to(base))) for m in made]
+    request = collection_request(scenes, actions, samples, seed, base_uri, cache, populate_config(config, checkpoints),
                                  up, allowed)
     room_jobs = [with_scene_digest(r) for r in request.rooms()]  # each scene's sha256 once: version and stage keys
     inputs = {"scenes": [{"id": r.scene_id, "path": r.scene, "up": r.config.preprocess.up, "sha256": r.scene_sha256}
@@ -51,10 +68,11 @@ def generate_dataset(root: str = "datasets", name: str = "scenemotion", scenes: 
               "config": request.config.to_dict(), "config_digest": request.config.digest(),
               "checkpoints": request.checkpoints}
     version = dataset_version({k: v for k, v in inputs.items() if k != "config"})
-    out = base / version
-    request = dataclasses.replace(request, out=str(out))
-    summary = fan_out(request, [dataclasses.replace(r, out=str(out)) for r in room_jobs])
-    write_browser(out, title=f"{name} {version}")  # before the manifest, which is written last
-    manifest = write_manifest(out, name, version, inputs)
-    print(f"dataset {name} {version}: {manifest['counts']} → {out}")
+    request = dataclasses.replace(request, out=f"{base_uri}/{version}")
+    out = request.local_out
+    summary = fan_out(request, [dataclasses.replace(r, out=str(out), publish=request.publish) for r in room_jobs])
+    write_browser(out, title=f"{name} {version}", present=store_files(request))  # before the manifest (last)
+    publish_root_files(request, [str(p.relative_to(out)) for p in browser_files(out)])
+    manifest = write_manifest(out, name, version, inputs, Publisher(request.publish) if request.publish else None)
+    print(f"dataset {name} {version}: {manifest['counts']} → {request.out}")
     return final_state(summary)

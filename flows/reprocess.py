@@ -15,10 +15,19 @@ from typing import Any, Callable, Sequence
 from prefect import flow
 from prefect.states import State
 
-from flows.common import collection_request, fan_out, final_state, populate_config, read_summary
+from flows.common import (
+    collection_request,
+    fan_out,
+    final_state,
+    local_output,
+    populate_config,
+    publish_root_files,
+    read_summary,
+)
 from flows.runtime import ApiServer, dask_runner, run_on_dask
 from flows.scene_root import configured_root
 from scenemotion.io.atomic import write_json_atomic
+from scenemotion.io.publish import Publisher
 
 REPROCESS_FORMAT = "scenemotion.reprocess/1"
 
@@ -61,10 +70,13 @@ def reprocess_after_retraining(scenes: list[str], checkpoints: str,
     with a `scene_root` (or `$SCENEMOTION_SCENE_ROOT`) only scenes under it are accepted."""
     request = collection_request(scenes, actions, samples, seed, out, cache, populate_config(config, checkpoints), up,
                                  configured_root(scene_root))
-    previous = recorded_checkpoints(Path(out))
+    if request.publish:  # the outputs' merged report, from the store
+        Publisher(request.publish).pull("report.json", request.local_out)
+    previous = recorded_checkpoints(request.local_out)
     summary = fan_out(request)
     report = reuse_report(summary, previous, request.checkpoints)
-    write_json_atomic(Path(out).resolve() / "reprocess.json", report)
+    write_json_atomic(request.local_out / "reprocess.json", report)
+    publish_root_files(request, ["reprocess.json"])
     print(f"changed models {report['changed_models']}; reused {report['reused']}; recomputed {report['recomputed']}")
     return final_state(summary)
 
@@ -78,4 +90,4 @@ def run_reprocess(scenes: Sequence[str], checkpoints: str, actions: Sequence[str
     params = dict(scenes=[str(s) for s in scenes], checkpoints=str(checkpoints), actions=list(actions),
                   samples=samples, seed=seed, out=str(out), cache=cache, config=config, up=up)
     state = run_on_dask(reprocess_after_retraining, params, workers, dask_address, keep_server, on_server)
-    return state, read_summary(Path(out) / "reprocess.json", state)
+    return state, read_summary(local_output(str(out)) / "reprocess.json", state)

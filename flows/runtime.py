@@ -159,6 +159,21 @@ def _client_host(host: str) -> str:
     return f"[{host}]" if ":" in host else host
 
 
+def ui_settings_env(host: str, port: int) -> dict[str, str]:
+    """What a server started on `host:port` needs for its UI to call its own API (Prefect's UI asks
+    `/ui-settings`, which defaults to port 4200, not the `--port` of `prefect server start`). On loopback
+    the URL is this machine's; beyond it `$PREFECT_UI_API_URL` wins (the address browsers reach), else
+    this machine's host name."""
+    env = {"PREFECT_SERVER_API_HOST": host, "PREFECT_SERVER_API_PORT": str(port)}
+    if host in LOOPBACK_HOSTS or not os.environ.get("PREFECT_UI_API_URL"):
+        where = _client_host(host) if host in LOOPBACK_HOSTS else (
+            socket.gethostname() if host in ("0.0.0.0", "", "::") else _client_host(host))
+        env["PREFECT_UI_API_URL"] = f"http://{where}:{port}/api"
+    else:
+        env["PREFECT_UI_API_URL"] = os.environ["PREFECT_UI_API_URL"]
+    return env
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -217,7 +232,7 @@ def _start_server(host: str, keep: bool) -> tuple[subprocess.Popen, str]:
     if not keep:
         command = ["-m", "flows.child", str(os.getpid()), *command]
     with open(state_dir() / "prefect-server.log", "ab") as log:
-        env = {**os.environ, "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}
+        env = {**os.environ, "PREFECT_SERVER_ANALYTICS_ENABLED": "false", **ui_settings_env(host, port)}
         env.pop("PREFECT_API_URL", None)
         proc = subprocess.Popen([sys.executable, *command], stdout=log, stderr=subprocess.STDOUT, env=env,
                                 stdin=subprocess.DEVNULL, start_new_session=keep)

@@ -323,7 +323,8 @@ def populate_command(
                                 "an action may name its furniture: sit@armchair, lie@bed, sit@chair_2."),
     samples: int = typer.Option(1, "--samples", help="Independent samples K (people) of the sequence."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
-    out: Path = typer.Option(Path("out"), "--out", help="Output folder (see README: Outputs of populate)."),
+    out: str = typer.Option("out", "--out", help="Output folder (see README: Outputs of populate), or an object "
+                            "store URI (s3://bucket/prefix, any fsspec URI) the files are published to."),
     cache: str = cache_option(),
     no_optimize: bool = typer.Option(False, "--no-optimize", help="Skip the motion optimisation."),
     export_vertices: bool = typer.Option(False, "--export-vertices", help="Also store body vertices and faces."),
@@ -365,13 +366,15 @@ def populate_command(
 
     result = populate(scene, wanted, samples, seed, config, out=out, cache_root=cache,
                       on_stage=on_stage)
+    root = out.rstrip("/") if "://" in out else str(Path(out))
     for r in result.samples:
         m = r.metrics
+        where = f"{root}/{r.folder.relative_to(result.out)}" if r.folder and result.out else r.folder
         console.print(f"sample {r.index}  {m['frames']} frames ({m['duration_s']:.1f} s), path {m['path_length_m']:.2f} m, "
-                      f"non-collision {m['non_collision']:.4f}, foot skate {m['foot_skate_mps']:.3f} m/s  → {r.folder}")
+                      f"non-collision {m['non_collision']:.4f}, foot skate {m['foot_skate_mps']:.3f} m/s  → {where}")
     for k, f in sorted(result.failures.items()):
         err_console.print(f"[bold red]sample {k} failed[/] in {f.stage}: {f.error}")
-    console.print(f"report     {out / 'report.json'}\nframes     {out / 'frames'}")
+    console.print(f"report     {root}/report.json\nframes     {root}/frames")
     console.print(f"time       {result.report['timings_s']['total']:.1f} s")
 
 
@@ -449,7 +452,8 @@ def collection_command(
     workers: int = typer.Option(2, "--workers", help="Dask worker processes of the local cluster."),
     dask_address: str = typer.Option(None, "--dask-address", help="Scheduler of an existing Dask cluster "
                                      "(tcp://host:8786) instead of a local one."),
-    out: Path = typer.Option(Path("out"), "--out", help="Output folder (as populate's, one folder per room)."),
+    out: str = typer.Option("out", "--out", help="Output folder (as populate's, one folder per room), or an "
+                            "object store URI (s3://bucket/prefix, any fsspec URI) the files are published to."),
     cache: str = cache_option("Scene cache and stage results: a folder or fsspec URI every worker reaches "
                               "(default $SCENEMOTION_CACHE, else ~/.cache/scenemotion)."),
     checkpoints: Path = typer.Option(None, "--checkpoints", help="Folder of all checkpoints (default data/checkpoints)."),
@@ -485,7 +489,7 @@ def collection_command(
                  **({"preprocess": {"seal_holes_m": seal_holes}} if seal_holes != DEFAULT_PREPROCESS.seal_holes_m
                     else {})}
     ckpt = str(checkpoints) if checkpoints else None
-    args = (scenes, actions, samples, seed, str(out), cache, workers, dask_address, overrides, ckpt, _up_axis(up))
+    args = (scenes, actions, samples, seed, out, cache, workers, dask_address, overrides, ckpt, _up_axis(up))
     check_collection(*args)  # argument errors: one line, exit 2, before any server or cluster starts
     if not os.environ.get("PREFECT_API_URL"):
         server_auth(server_host)  # a server it would start beyond loopback needs a login
@@ -498,7 +502,7 @@ def collection_command(
         raise typer.Exit(1)
 
 
-def _print_collection(state: Any, summary: dict[str, Any], out: Path) -> None:
+def _print_collection(state: Any, summary: dict[str, Any], out: str) -> None:
     """Stage counts, failed rooms and the files of a collection run (only when this run wrote them)."""
     from scenemotion.ids import STAGES as STAGE_ORDER
 
@@ -508,7 +512,8 @@ def _print_collection(state: Any, summary: dict[str, Any], out: Path) -> None:
     for scene_id, error in summary.get("failures", {}).items():
         err_console.print(f"[bold red]failed:[/] {scene_id}: {error}")
     if summary.get("flow_run_id"):  # this run's summary: it wrote both files
-        console.print(f"report     {out / 'report.json'}\nsummary    {out / 'collection.json'}")
+        root = str(out).rstrip("/")
+        console.print(f"report     {root}/report.json\nsummary    {root}/collection.json")
     if state.message:
         console.print(state.message)
 

@@ -97,7 +97,7 @@ def stage_keys(job: KeyedJob) -> dict[str, str]:
         "planning": {"config": config_digest(c.plan), "method": c.plan_method},
         "completion": {"config": config_digest(c.completion), "method": c.completion_method, "body": body},
         "optimisation": {"config": config_digest(c.optim), "enabled": bool(c.optimize), "body": body},
-        "export": {"out": str(job.out), "scene_id": job.scene_id, "export_vertices": bool(c.export_vertices),
+        "export": {"out": str(job.room.publish or job.out), "scene_id": job.scene_id, "export_vertices": bool(c.export_vertices),
                    "preview": bool(c.preview), "glb": bool(c.glb), "glb_format": c.glb_format, "glb_room": c.glb_room,
                    "glb_full_body": bool(c.glb_full_body), "bvh": bool(c.bvh), "up": c.preprocess.up},
     }

@@ -5,8 +5,9 @@
 #   assimp-testmodels      CMU mocap BVH clips for the motion corpus
 #   blender python3-numpy  the tests import motion.glb into Blender headless (its glTF add-on needs numpy)
 #   chromium               the tests open the dataset browser page in a real browser (Playwright)
+#   postgresql             the tests and benchmarks/collection_scale.py run Prefect on a real PostgreSQL 15
 set -euo pipefail
-packages=(libusb-1.0-0 sweethome3d-furniture assimp-testmodels blender python3-numpy chromium)
+packages=(libusb-1.0-0 sweethome3d-furniture assimp-testmodels blender python3-numpy chromium postgresql)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

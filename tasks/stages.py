@@ -33,9 +33,27 @@ def stage_cache_key(stage: str) -> Callable[[Any, dict[str, Any]], str]:
     return key
 
 
+def stage_log_line(stage: str, job: SequenceJob, ref: StageRef) -> str:
+    """One line per stage run: where, its content key, its key numbers and seconds (a reused result says so)."""
+    seconds = ref.get("seconds", 0.0)
+    total = float(sum(seconds) if isinstance(seconds, list) else seconds)
+    numbers = ", ".join(f"{k} {v}" for k, v in (ref.get("numbers") or {}).items())
+    how = "reused from the stores" if ref.get("reused") and stage != "preprocess" else numbers
+    return f"{stage} · {job.scene_id} · {job.sequence_id}: key {ref['key']}; {how}; {total:.2f} s"
+
+
+def task_tags(stage: str, job: SequenceJob) -> set[str]:
+    """Tags of a stage task run: its room, stage and action sequence (filters in the Prefect UI)."""
+    return {f"room:{job.scene_id}", f"stage:{stage}", f"actions:{'-'.join(job.actions)}"}
+
+
 def _body(stage: str) -> Callable[[SequenceJob, bool], StageRef]:
     def run(job: SequenceJob, exists: bool = False) -> StageRef:
-        return run_stage(stage, StageContext.for_job(job), exists)
+        from prefect import get_run_logger
+
+        ref = run_stage(stage, StageContext.for_job(job), exists)
+        get_run_logger().info(stage_log_line(stage, job, ref))
+        return ref
 
     run.__name__ = run.__qualname__ = stage
     run.__doc__ = f"The {stage} stage of one sequence (`scenemotion.pipeline.stages.{stage}`)."
@@ -43,6 +61,7 @@ def _body(stage: str) -> Callable[[SequenceJob, bool], StageRef]:
 
 
 STAGE_TASKS: dict[str, Task] = {
-    stage: Task(_body(stage), name=stage, cache_key_fn=stage_cache_key(stage), persist_result=True,
+    stage: Task(_body(stage), name=stage, task_run_name=f"{stage} · {{job.room.scene_id}} · {{job.sequence_id}}",
+                cache_key_fn=stage_cache_key(stage), persist_result=True,
                 retries=RETRIES.get(stage, 1), retry_delay_seconds=2, retry_condition_fn=transient_only)
     for stage in STAGES}

@@ -134,8 +134,9 @@ def test_the_image_copies_what_exists_and_installs_the_runtime_debian_packages()
             assert (REPO / src).exists(), f"deploy/Dockerfile copies {src}, which is not in the repository"
     script = (REPO / "scripts" / "ensure_system_packages.sh").read_text()
     wanted = re.search(r"^packages=\((.*)\)", script, re.M).group(1).split()
-    # CMU clips for building a corpus, and the clients the tests open outputs with: the image does neither
-    training_only = {"assimp-testmodels", "blender", "python3-numpy", "chromium"}
+    # CMU clips for building a corpus, the clients the tests open outputs with and the tests' own PostgreSQL
+    # (a deployment's database is a server of its own): the image needs none of them
+    training_only = {"assimp-testmodels", "blender", "python3-numpy", "chromium", "postgresql"}
     missing = [p for p in wanted if p not in training_only and not re.search(rf"\s{re.escape(p)}(\s|$)", dockerfile)]
     assert not missing, f"deploy/Dockerfile does not install {missing} (scripts/ensure_system_packages.sh needs them)"
 

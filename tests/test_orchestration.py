@@ -16,6 +16,7 @@ import torch
 
 from scenemotion.config import DEFAULT_POPULATE, with_overrides
 from scenemotion.datasets.rooms import make_room
+from scenemotion.digest import sha256_file
 from scenemotion.io.checkpoints import resolve_checkpoint_dir
 from scenemotion.pipeline import populate
 from scenemotion.planning.mapper import load_mapper, save_mapper
@@ -84,9 +85,14 @@ def test_outputs_match_a_direct_library_run_with_the_same_seed(first, rooms, tmp
         assert pq.read_table(out / frames).equals(pq.read_table(tmp_path / frames))
 
 
-def test_a_rerun_is_all_cache_hits_and_rewrites_nothing(first, rooms) -> None:
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
+def test_a_rerun_is_all_cache_hits_and_rewrites_nothing(first, rooms, monkeypatch) -> None:
+    """Every stage task a Prefect cache hit. (By default a rerun does not even submit the rooms that are
+    finished in the stores — `flows.common.fan_out`; the PostgreSQL test checks that path.)"""
     _, _, out, cache = first
     before = {p: p.stat().st_mtime_ns for p in out.rglob("motion.npz")}
+    monkeypatch.setenv("SCENEMOTION_RESUBMIT_FINISHED", "1")
+    monkeypatch.setenv("SCENEMOTION_STAGE_TAGS", "1")  # stage tasks tagged too (off by default: costs an API call)
     state, summary2 = _rerun(rooms, out, cache)
     assert state.is_failed() and set(summary2["failures"]) == {"broken"}
     assert all(n == {"cached": 3, "computed": 0} for n in summary2["stages"].values())
@@ -96,9 +102,68 @@ def test_a_rerun_is_all_cache_hits_and_rewrites_nothing(first, rooms) -> None:
 
     with get_client(sync_client=True) as client:
         runs = client.read_task_runs(flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[summary2["flow_run_id"]])))
-    stage_runs = [r for r in runs if r.name.split("-")[0] in STAGE_NAMES]
+    stage_runs = [r for r in runs if r.name.split(" · ")[0] in STAGE_NAMES]
     good = [r for r in stage_runs if r.state.name != "Failed"]
     assert len(good) == 3 * len(STAGE_NAMES) and all(r.state.name == "Cached" for r in good)
+    for r in good:
+        stage, room, _ = r.name.split(" · ")
+        assert {f"room:{room}", f"stage:{stage}", "actions:sit-stand"} <= set(r.tags), r.tags
+
+
+def test_runs_read_in_the_ui_names_tags_key_log_lines_and_artifacts(first, rooms) -> None:
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import (
+        ArtifactFilter,
+        ArtifactFilterKey,
+        FlowRunFilter,
+        FlowRunFilterId,
+        LogFilter,
+        LogFilterFlowRunId,
+        LogFilterTaskRunId,
+    )
+
+    _, summary, out, _ = first
+    with get_client(sync_client=True) as client:
+        runs = client.read_task_runs(flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[summary["flow_run_id"]])))
+        by_name = {r.name: r for r in runs}
+        for room in ("bedroom_0", "living_0", "office_2"):
+            assert {f"room:{room}", "actions:sit-stand"} <= set(by_name[f"room · {room}"].tags)
+            for stage in STAGE_NAMES:
+                assert f"{stage} · {room} · sit-stand_seed3" in by_name, sorted(by_name)
+        key = summary["rooms"]["living_0"]["sequences"]["sit-stand_seed3"]["stages"]["anchors"]["key"]
+        logs = client.read_logs(log_filter=LogFilter(task_run_id=LogFilterTaskRunId(
+            any_=[by_name["anchors · living_0 · sit-stand_seed3"].id])))
+        line = next(m.message for m in logs if m.message.startswith("anchors · living_0"))
+        assert f"key {key}" in line and "anchors 2" in line, line  # sit and stand: two anchors placed
+        flow_logs = client.read_logs(log_filter=LogFilter(flow_run_id=LogFilterFlowRunId(any_=[summary["flow_run_id"]])))
+        table = next(m.message for m in flow_logs if m.message.startswith("collection summary"))
+        assert "3 of 4 rooms ok" in table and "optimisation" in table and "failed broken:" in table
+        room_art = client.read_artifacts(artifact_filter=ArtifactFilter(key=ArtifactFilterKey(any_=["room-living-0"])))
+        assert room_art and "| sit-stand_seed3 | 0 |" in room_art[0].data and str(out) in room_art[0].data
+        broken = client.read_artifacts(artifact_filter=ArtifactFilter(key=ArtifactFilterKey(any_=["room-broken"])))
+        assert broken and "## Failed" in broken[0].data and "UnreadableSceneError" in broken[0].data
+        coll = client.read_artifacts(artifact_filter=ArtifactFilter(key=ArtifactFilterKey(
+            any_=[f"collection-{out.name.replace('_', '-')}"])))
+        assert coll and "3 of 4 rooms ok" in coll[0].data and "| broken |" in coll[0].data
+    assert 2 <= summary["max_in_flight"] <= summary["window"] == 4  # 2 workers: never all rooms at once
+
+
+def test_the_ui_of_the_started_server_calls_its_own_api_and_shows_the_run(first, prefect_server) -> None:
+    """Prefect's UI asks /ui-settings where its API is: it must be this server (not port 4200), so the flow
+    run page in headless chromium shows the run and its rooms, not "Can't connect to Server API"."""
+    import urllib.request
+
+    _, summary, _, _ = first
+    base = prefect_server.url.removesuffix("/api")
+    settings = json.loads(urllib.request.urlopen(f"{base}/ui-settings", timeout=10).read())
+    assert settings["api_url"] == prefect_server.url
+    pytest.importorskip("playwright.sync_api")
+    from scripts.prefect_ui_screenshot import CHROMIUM, screenshot
+
+    if not CHROMIUM.exists():
+        pytest.skip("Debian chromium is not installed (apt-get install chromium)")
+    text = screenshot(base, f"/runs/flow-run/{summary['flow_run_id']}", [summary["flow_run"], "living_0"])
+    assert "Can't connect" not in text and "Failed" in text  # the run's own state (one broken room), from the API
 
 
 def _own_copy(first, tmp_path) -> tuple[Path, Path]:
@@ -149,8 +214,12 @@ def test_generate_dataset_writes_a_versioned_dataset_and_a_rerun_keeps_the_versi
     assert manifest["counts"]["scenes"] == 2 and manifest["counts"]["samples"] == 2
     samples = pq.read_table(base / version / "samples.parquet").to_pylist()
     assert {s["scene_id"] for s in samples} == {"bedroom_0", "living_0"}
-    frames = sum(pq.read_metadata(base / version / f["path"]).num_rows for f in manifest["files"])
+    frames = sum(pq.read_metadata(base / version / f["path"]).num_rows for f in manifest["files"] if "rows" in f)
     assert frames == manifest["counts"]["frames"] == sum(s["frames"] for s in samples)
+    listed = {f["path"]: f["sha256"] for f in manifest["files"]}  # every file of the version, with its sha256
+    on_disk = {str(p.relative_to(base / version)) for p in (base / version).rglob("*") if p.is_file()}
+    assert set(listed) == on_disk - {"manifest.json"}
+    assert all(sha256_file(base / version / p) == h for p, h in listed.items())
     assert manifest["inputs"]["checkpoints"] and len(manifest["inputs"]["scenes"]) == 2
     page = (base / version / "index.html").read_text()  # the dataset browser, written before the manifest
     assert "bedroom_0" in page and "living_0" in page

@@ -130,6 +130,7 @@ def test_another_seed_gives_other_people(run, config, models, tmp_path) -> None:
     assert not np.allclose(other.samples[0].final.transl[:50], result.samples[0].final.transl[:50])
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_a_failed_stage_leaves_no_partial_sample_and_keeps_old_outputs(run, config, models, monkeypatch,
                                                                        tmp_path) -> None:
     _, first_out, cache = run
@@ -164,6 +165,7 @@ def _assert_report_frames_and_folders_agree(out: Path, scene_id: str, sequence_i
     assert listed == merged == folders == rows == expected
 
 
+@pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)
 def test_a_rerun_with_fewer_samples_replaces_the_sequence_whole_and_clears_killed_staging(run, config, models,
                                                                                           tmp_path) -> None:
     import os

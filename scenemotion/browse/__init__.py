@@ -10,7 +10,7 @@ is the optional local HTTP server (browsers refuse to let a file:// page read mo
 from __future__ import annotations
 
 from scenemotion.browse.data import browse_data
-from scenemotion.browse.page import write_browser
+from scenemotion.browse.page import browser_files, write_browser
 from scenemotion.browse.serve import make_server
 
-__all__ = ["browse_data", "make_server", "write_browser"]
+__all__ = ["browse_data", "browser_files", "make_server", "write_browser"]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Collection
 from urllib.parse import quote
 
 from scenemotion.errors import InputFileError
@@ -59,9 +59,10 @@ def metric_order(names: set[str]) -> list[str]:
     return [m for m in DEFAULT_METRICS if m in names] + sorted(names - set(DEFAULT_METRICS))
 
 
-def url_of(out: Path, rel: str | None) -> str | None:
-    """The page-relative URL of `rel` (a path under `out`, "/"-separated) when that file exists, else None."""
-    if not rel or not (out / rel).is_file():
+def url_of(out: Path, rel: str | None, present: Collection[str] | None = None) -> str | None:
+    """The page-relative URL of `rel` (a path under `out`, "/"-separated) when that file exists (in
+    `present`, the files of an output store, when given), else None."""
+    if not rel or not (rel in present if present is not None else (out / rel).is_file()):
         return None
     return "/".join(quote(part) for part in rel.split("/"))
 
@@ -75,10 +76,12 @@ def _failed_samples(out: Path, scene_id: str, sequence_id: str) -> list[dict[str
     return [f for f in rep.get("failed_samples") or [] if isinstance(f, dict)]
 
 
-def browse_data(out: str | Path, title: str | None = None) -> dict[str, Any]:
+def browse_data(out: str | Path, title: str | None = None, present: Collection[str] | None = None) -> dict[str, Any]:
     """The page's data for output folder `out`: scenes → sequences (status, error, actions), the metric
     columns, and one row per sample, per failed sample and per failed sequence (ROW_FIELDS + metric values);
-    paths are relative to `out` and URL-quoted, so the folder can be copied or served anywhere."""
+    paths are relative to `out` and URL-quoted, so the folder can be copied or served anywhere. `present`:
+    the files that exist (an output store's listing, whose local mirror may hold other machines' rooms only
+    in the store); by default, the files under `out`."""
     out = Path(out)
     report = read_report(out)
     scenes: list[dict[str, Any]] = []
@@ -87,7 +90,7 @@ def browse_data(out: str | Path, title: str | None = None) -> dict[str, Any]:
         scene = report["scenes"][scene_id]
         sequences = scene.get("sequences") or {}
         seq_ids = sorted(sequences)
-        room = url_of(out, f"{scene_id}/room.glb")
+        room = url_of(out, f"{scene_id}/room.glb", present)
         scenes.append({"id": scene_id, "status": scene.get("status"), "error": scene.get("error"), "room": room,
                        "sequences": [{"id": q, "status": sequences[q].get("status"), "error": sequences[q].get("error"),
                                       "actions": list(sequences[q].get("actions") or []),
@@ -103,8 +106,8 @@ def browse_data(out: str | Path, title: str | None = None) -> dict[str, Any]:
                 folder = sample.get("folder")
                 row = [s_idx, q_idx, sample.get("sample"), "earlier" if kept else "ok",
                        f"from an earlier run; this sequence's last run failed: {seq.get('error')}" if kept else None,
-                       sample.get("seed"), folder, url_of(out, f"{folder}/preview.png" if folder else None),
-                       url_of(out, f"{folder}/motion.glb" if folder else None)]
+                       sample.get("seed"), folder, url_of(out, f"{folder}/preview.png" if folder else None, present),
+                       url_of(out, f"{folder}/motion.glb" if folder else None, present)]
                 raw_rows.append((row, flat_metrics(sample.get("metrics"))))
             if status == "partial":
                 for f in sorted(_failed_samples(out, scene_id, seq_id), key=lambda r: r.get("sample") or 0):

@@ -11,7 +11,7 @@ import html
 import json
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, Collection
 
 from scenemotion.browse.data import browse_data
 from scenemotion.io.atomic import atomic_path
@@ -48,12 +48,18 @@ def _write_if_changed(path: Path, payload: bytes) -> None:
         tmp.write_bytes(payload)
 
 
-def write_browser(out: str | Path, title: str | None = None) -> Path:
+def browser_files(out: str | Path) -> list[Path]:
+    """The files `write_browser` writes under `out` (to publish them with the outputs)."""
+    return [Path(out) / "index.html", Path(out) / ASSET_DIR / VIEWER_JS]
+
+
+def write_browser(out: str | Path, title: str | None = None, present: Collection[str] | None = None) -> Path:
     """Write `<out>/index.html` (and its viewer script) for the reports under `out`; returns the page's path.
 
+    `present`: the files that exist, when `out` is the mirror of an output store (its listing).
     Raises InputFileError naming `out` when it holds no report.json."""
     out = Path(out)
-    data = browse_data(out, title)
+    data = browse_data(out, title, present)
     _write_if_changed(out / ASSET_DIR / VIEWER_JS, (STATIC / VIEWER_JS).read_bytes())
     page = out / "index.html"
     _write_if_changed(page, render_page(data).encode("utf-8"))

@@ -108,6 +108,8 @@ def catalogue(folder: str | Path) -> list[SampleInfo]:
     if manifest is not None:
         listed = {}
         for f in manifest.get("files", []):
+            if "rows" not in f:  # the manifest lists every file; the frame table's carry their row count
+                continue
             path = root / f["path"]
             if not path.is_file() or pq.read_metadata(path).num_rows != int(f["rows"]):
                 raise DatasetFolderError(path, "missing or changed since the manifest was written",

@@ -3,7 +3,7 @@
     <version>/frames/scene=<id>/<sequence>.parquet   every frame of every sample (hive-partitioned)
     <version>/samples.parquet                        one row per sample: ids, seeds, length, metrics
     <version>/<scene>/<sequence>/sample_<k>/...       the populate files (motion.npz, preview, GLB)
-    <version>/manifest.json                          inputs, digests, counts, metrics summary, files
+    <version>/manifest.json                          inputs, digests, counts, metrics summary, every file's sha256
     <root>/<name>/LATEST                             the newest complete version
 
 The version is a digest of the inputs (scene sha256s, actions, samples, seed, config and checkpoint
@@ -24,6 +24,7 @@ import pyarrow.parquet as pq
 
 from scenemotion.digest import sha256_file, sha256_json
 from scenemotion.io.atomic import atomic_path, write_bytes_atomic, write_json_atomic
+from scenemotion.io.publish import Publisher
 
 FORMAT = "scenemotion.dataset/1"
 #: per-sample metrics summarised in the manifest (mean, min, max over the dataset's samples)
@@ -46,22 +47,58 @@ def _sample_rows(report: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
-def write_manifest(version_dir: Path, name: str, version: str, inputs: dict[str, Any]) -> dict[str, Any]:
-    """samples.parquet, manifest.json (last) and LATEST for a populated version folder; returns the manifest."""
+def _sequence_of(rel: str) -> tuple[str, str] | None:
+    """(scene id, sequence id) of a file of one sequence (its folder, or its frame rows); None for the rest."""
+    parts = rel.split("/")
+    if parts[0] == "frames" and len(parts) == 3 and parts[1].startswith("scene="):
+        return parts[1].removeprefix("scene="), parts[2].removesuffix(".parquet")
+    if len(parts) >= 3 and parts[0] != "frames":
+        return parts[0], parts[1]
+    return None
+
+
+def _listed(rel: str, ok: set[tuple[str, str]]) -> bool:
+    """Whether a file belongs in the version: not the manifest, no staging name, not of a sequence that failed
+    on this run (it keeps its earlier files, which are not part of the version)."""
+    if rel == "manifest.json" or any(p.startswith(".") for p in rel.split("/")):
+        return False
+    seq = _sequence_of(rel)
+    return seq is None or seq in ok
+
+
+def write_manifest(version_dir: Path, name: str, version: str, inputs: dict[str, Any],
+                   store: Publisher | None = None) -> dict[str, Any]:
+    """samples.parquet, manifest.json (last) and LATEST for a populated version folder; returns the manifest.
+
+    `files` lists every file of the version (path, sha256, bytes; frame rows for the frame table); with a
+    `store` (the version's output store, `io.publish`) the files are those of the store and samples.parquet,
+    the manifest and LATEST are published there, the manifest last."""
     version_dir = Path(version_dir)
     report = json.loads((version_dir / "report.json").read_text())
     rows = _sample_rows(report)
     table = pa.Table.from_pylist(rows) if rows else pa.table({"scene_id": pa.array([], pa.string())})
     with atomic_path(version_dir / "samples.parquet") as tmp:
         pq.write_table(table, str(tmp))
+    if store is not None:
+        store.put_files(version_dir, ["samples.parquet"])
     ok = {(sid, seq) for sid, scene in report.get("scenes", {}).items()
-          for seq, rec in scene.get("sequences", {}).items() if rec.get("status") == "ok"}
-    # only the frames of sequences that are ok now: a sequence that failed on this run keeps its earlier
-    # files on disk (nothing written is deleted) but is not part of the version
-    frames = sorted(p for p in (version_dir / "frames").rglob("*.parquet")
-                    if (p.parent.name.removeprefix("scene="), p.stem) in ok)
-    files = [{"path": str(p.relative_to(version_dir)), "sha256": sha256_file(p),
-              "rows": pq.read_metadata(p).num_rows} for p in frames]
+          for seq, rec in scene.get("sequences", {}).items() if rec.get("status") in ("ok", "partial")}
+    if store is not None:
+        rels = [r for r in store.files() if _listed(r, ok)]
+        digests = {r: store.sha256(r) for r in rels}
+    else:
+        rels = sorted(str(p.relative_to(version_dir)) for p in version_dir.rglob("*") if p.is_file())
+        rels = [r for r in rels if _listed(r, ok)]
+        digests = {r: (sha256_file(version_dir / r), (version_dir / r).stat().st_size) for r in rels}
+    files = []
+    for rel in rels:
+        entry: dict[str, Any] = {"path": rel, "sha256": digests[rel][0], "bytes": int(digests[rel][1])}
+        if rel.startswith("frames/") and rel.endswith(".parquet"):
+            meta_path = version_dir / rel
+            if store is not None and not meta_path.is_file():
+                store.pull(rel, version_dir)
+            entry["rows"] = pq.read_metadata(meta_path).num_rows
+        files.append(entry)
     metrics = {}
     for k in SUMMARY_METRICS:
         vals = np.array([r[k] for r in rows if k in r], dtype=float)
@@ -69,6 +106,8 @@ def write_manifest(version_dir: Path, name: str, version: str, inputs: dict[str,
             metrics[k] = {"mean": round(float(vals.mean()), 6), "min": round(float(vals.min()), 6),
                           "max": round(float(vals.max()), 6)}
     old = version_dir / "manifest.json"
+    if store is not None:
+        store.pull("manifest.json", version_dir)
     created = None
     if old.exists():
         created = json.loads(old.read_text()).get("created")
@@ -78,10 +117,19 @@ def write_manifest(version_dir: Path, name: str, version: str, inputs: dict[str,
                 "inputs": inputs,
                 "counts": {"scenes": summary.get("scenes", 0), "failed_scenes": summary.get("failed", 0),
                            "sequences": sum(len(s.get("sequences", {})) for s in report.get("scenes", {}).values()),
-                           "samples": len(rows), "frames": int(sum(f["rows"] for f in files))},
+                           "samples": len(rows), "frames": int(sum(f.get("rows", 0) for f in files))},
                 "failures": {sid: s["error"] for sid, s in report.get("scenes", {}).items() if s["status"] != "ok"},
                 "metrics": metrics, "files": files,
                 "read_with": "pyarrow.dataset.dataset(<version>/frames, format='parquet', partitioning='hive')"}
     write_json_atomic(old, manifest)
-    write_bytes_atomic(version_dir.parent / "LATEST", f"{version}\n".encode())
+    if store is None:
+        write_bytes_atomic(version_dir.parent / "LATEST", f"{version}\n".encode())
+        return manifest
+    store.put_files(version_dir, ["manifest.json"])
+    latest = version_dir / ".LATEST"  # a staging name: never listed, never published as it is
+    latest.write_text(f"{version}\n")
+    try:
+        Publisher(store.uri.rsplit("/", 1)[0]).put(latest, "LATEST")
+    finally:
+        latest.unlink(missing_ok=True)
     return manifest

@@ -18,6 +18,7 @@ from scenemotion.anchors.actions import check_actions
 from scenemotion.config import DEFAULT_POPULATE, PopulateConfig
 from scenemotion.errors import ConfigError, ScenemotionError
 from scenemotion.ids import scene_id_of
+from scenemotion.io.publish import Publisher, is_remote, local_folder, mirror_folder
 from scenemotion.pipeline.context import SampleCallback
 from scenemotion.pipeline.models import PipelineModels, load_pipeline_models
 from scenemotion.pipeline.report import record_failure, scenes_recorded
@@ -45,12 +46,17 @@ def populate(scene: str | Path, actions: Sequence[str], n_samples: int = 1, seed
     if not actions:
         raise ConfigError("populate: no actions given; pass e.g. --actions sit,lie,stand")
     scene = Path(scene)
-    if out is not None:
-        _check_scene_id_free(Path(out), scene)
+    publish = str(out).rstrip("/") if is_remote(out) else None
+    if publish:  # an output store: written into this machine's mirror of it, then published (`io.publish`)
+        Publisher(publish)
+        out = mirror_folder(publish, RoomJob.scratch)
+    elif out is not None:
+        out = local_folder(out)
+        _check_scene_id_free(out, scene)
     t0 = time.perf_counter()
     room = RoomJob.build(scene, scene_id_of(scene), [actions], n_samples, seed, config, {},
                          out=str(out) if out is not None else None,
-                         cache=str(cache_root) if cache_root is not None else None)
+                         cache=str(cache_root) if cache_root is not None else None, publish=publish)
     job = room.sequence(actions)
     try:
         if models is None:

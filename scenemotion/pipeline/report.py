@@ -12,6 +12,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
 
 from scenemotion.io.atomic import write_json_atomic
+from scenemotion.io.frame_table import frames_file
+from scenemotion.io.publish import Publisher
 from scenemotion.pipeline.outputs import sequence_folder
 
 if TYPE_CHECKING:  # annotations only
@@ -67,15 +69,35 @@ def failed_entry(job: SequenceJob, exc: BaseException | str,
     return entry
 
 
+def publish_sequence(job: SequenceJob, made_samples: bool) -> None:
+    """Publish the sequence to the job's output store (`io.publish`): when this run made samples, its frame rows,
+    the room's GLB and every file of the sequence folder with report.json last, then the objects an earlier
+    run left there are removed; when it failed, only its report (the earlier samples stay as they are)."""
+    if not job.room.publish:
+        return
+    pub, out = Publisher(job.room.publish), Path(str(job.out))
+    folder = str(sequence_folder(out, job.scene_id, job.sequence_id).relative_to(out))
+    if not made_samples:
+        pub.put_files(out, [f"{folder}/report.json"])
+        return
+    extras = [frames_file(out, job.scene_id, job.sequence_id), out / job.scene_id / "room.glb"]
+    pub.put_files(out, [str(p.relative_to(out)) for p in extras if p.is_file()])
+    pub.put_tree(out, folder, last=("report.json",), prune=True)
+
+
 def write_sequence_report(job: SequenceJob, entry: dict[str, Any], merge: bool = True) -> Path:
-    """The job's `report.json`, then (with `merge`) the merged `<out>/report.json`.
+    """The job's `report.json` (published with the sequence when the job has an output store), then (with
+    `merge`) the merged `<out>/report.json`.
 
     Concurrent writers can each merge and the last rename wins, possibly without another's sequence: a
     collection therefore writes with `merge=False` and merges once when every room is done."""
     path = report_path(job)
     write_json_atomic(path, {"format": REPORT_FORMAT, "scene_id": job.scene_id, "sequence_id": job.sequence_id,
                              **entry})
-    if merge:
+    publish_sequence(job, entry.get("status") in ("ok", "partial"))
+    if merge and job.room.publish:
+        merge_store_reports(job.room.publish, Path(str(job.out)))
+    elif merge:
         merge_reports(Path(str(job.out)))
     return path
 
@@ -95,14 +117,27 @@ def record_failure(job: SequenceJob, exc: BaseException | str, merge: bool) -> N
 def _samples_on_disk(job: SequenceJob) -> list[dict[str, Any]]:
     """The samples of the sequence's previous report whose folders still exist."""
     previous = read_sequence_report(job) or {}
-    out = Path(str(job.out))
-    return [s for s in previous.get("samples", []) if s.get("folder") and (out / s["folder"]).is_dir()]
+    return [s for s in previous.get("samples", []) if s.get("folder") and sample_folder_exists(job, s["folder"])]
+
+
+def sample_folder_exists(job: SequenceJob, folder: str) -> bool:
+    """Whether the sample folder `folder` (relative to `out`) exists: in the output store when the job has one."""
+    if job.room.publish:
+        return Publisher(job.room.publish).has_folder(folder)
+    return (Path(str(job.out)) / folder).is_dir()
 
 
 def read_sequence_report(job: SequenceJob) -> dict[str, Any] | None:
-    """The job's report.json, or None when it is missing or unreadable."""
+    """The job's report.json, or None when it is missing or unreadable; with an output store, the store's
+    copy (pulled into the local mirror: another machine may have written it)."""
+    path = report_path(job)
+    if job.room.publish:
+        pub, out = Publisher(job.room.publish), Path(str(job.out))
+        if not pub.pull(str(path.relative_to(out)), out):
+            path.unlink(missing_ok=True)  # the store is the truth: a mirror's copy of a removed report is stale
+            return None
     try:
-        return json.loads(report_path(job).read_text())
+        return json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
 
@@ -150,3 +185,19 @@ def merge_reports(out: Path) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "report.json", doc)
     return doc
+
+
+def merge_store_reports(uri: str, mirror: Path) -> dict[str, Any]:
+    """`merge_reports` for an output store: every sequence report of `uri` pulled into the local `mirror`
+    (reports the store no longer has are dropped from it), merged there, and `report.json` published."""
+    pub, mirror = Publisher(uri), Path(mirror)
+    remote = set(pub.glob("*/*/report.json"))
+    for rel in sorted(remote):
+        pub.pull(rel, mirror)
+    for path in mirror.glob("*/*/report.json"):
+        if str(path.relative_to(mirror)) not in remote:
+            path.unlink()
+    doc = merge_reports(mirror)
+    pub.put_files(mirror, ["report.json"])
+    return doc
+

@@ -16,6 +16,7 @@ from typing import Sequence
 
 from scenemotion.config import PopulateConfig, UpAxis
 from scenemotion.ids import sequence_id, stage_keys
+from scenemotion.io.publish import is_remote, mirror_folder
 from scenemotion.pipeline.collection import SceneEntry
 from scenemotion.pipeline.models import STAGE_CHECKPOINTS
 
@@ -50,6 +51,7 @@ class RoomJob:
     store: str | None = None  #: stage-result root shared by every worker; None: results stay in memory
     scratch: str = ".scenemotion/scratch"  #: local folder of this machine for downloaded inputs
     region: RegionRef | None = None  #: the room is (annotated as) a region of a house
+    publish: str | None = None  #: output store URI (s3://...) that `out`, then a local mirror, is published to
 
     @classmethod
     def build(cls, scene: str | Path, scene_id: str, sequences: Sequence[Sequence[str]], samples: int, seed: int,
@@ -116,14 +118,24 @@ class CollectionRequest:
     seed: int
     config: PopulateConfig
     checkpoints: dict[str, str]
-    out: str  #: output folder (absolute)
+    out: str  #: output folder (absolute) or output store URI (s3://bucket/prefix, `io.publish`)
     cache: str  #: scene cache and stage store root
     scratch: str  #: local folder for downloaded inputs
 
+    @property
+    def publish(self) -> str | None:
+        """The output store URI when `out` is one, else None (the files are written in place)."""
+        return self.out if is_remote(self.out) else None
+
+    @property
+    def local_out(self) -> Path:
+        """Where this machine writes the outputs: `out`, or the local mirror of the output store."""
+        return mirror_folder(self.out, self.scratch) if self.publish else Path(self.out)
+
     def room(self, scene: SceneEntry, scene_sha256: str = "") -> RoomJob:
         room = RoomJob.build(scene.path, scene.scene_id, self.sequences, self.samples, self.seed, self.config,
-                             self.checkpoints, up=scene.up, out=self.out, cache=self.cache, store=self.cache,  # type: ignore[arg-type]
-                             scratch=self.scratch, scene_sha256=scene_sha256)
+                             self.checkpoints, up=scene.up, out=str(self.local_out), cache=self.cache,  # type: ignore[arg-type]
+                             store=self.cache, scratch=self.scratch, scene_sha256=scene_sha256, publish=self.publish)
         if scene.annotations() is None:
             return room
         return replace(room, region=RegionRef(scene.region, scene.house, scene.label, tuple(scene.categories)))

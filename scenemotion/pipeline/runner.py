@@ -20,7 +20,7 @@ from scenemotion.pipeline.context import SampleCallback, StageContext, scene_fil
 from scenemotion.pipeline.models import PipelineModels
 from scenemotion.pipeline.report import record_failure
 from scenemotion.pipeline.request import RoomJob, SequenceJob
-from scenemotion.pipeline.stages import StageRef, run_stage
+from scenemotion.pipeline.stages import StageRef, result_exists, run_stage
 from scenemotion.pipeline.store import MemoryStore
 
 #: what a stage call reports: key, cached (a cache hit or a result found in the stores), compute_s, call_s, uri
@@ -95,6 +95,29 @@ def run_room(room: RoomJob, call: StageCall, merge_report: bool = False) -> Room
             record_failure(job, exc, merge=merge_report)
     outcome.seconds = round(time.perf_counter() - t0, 4)
     outcome.worker_peak_rss_mb = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    return outcome
+
+
+def finished_room(room: RoomJob) -> RoomOutcome | None:
+    """The outcome of a room whose every sequence is already in the stores for its current keys (the report
+    of the same export key, every sample folder of it present: `result_exists`), without running or
+    submitting anything; None when some sequence still has work (or the room has no digest yet and its scene
+    is not a local file: that digest would need a download here). A rerun of a finished collection is then
+    a read of its reports."""
+    if room.store is None or room.out is None or (not room.scene_sha256 and ("://" in room.scene or room.region)):
+        return None
+    try:
+        room = with_scene_digest(room)
+        jobs = room.jobs()
+        if not all(result_exists("export", job) for job in jobs):
+            return None
+    except Exception:  # noqa: BLE001 — anything unclear: the room task decides
+        return None
+    outcome = RoomOutcome(scene_id=room.scene_id, scene=room.scene)
+    for job in jobs:
+        stages = {s: {"key": job.keys[s], "cached": True, "compute_s": 0.0, "call_s": 0.0, "uri": "stores"}
+                  for s in STAGES}
+        outcome.sequences[job.sequence_id] = {"status": "ok", "error": None, "stages": stages}
     return outcome
 
 

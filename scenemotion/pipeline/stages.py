@@ -10,8 +10,9 @@ and puts its result into the store under the stage's content key. `populate` run
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Any, Callable
+
+import numpy as np
 
 from scenemotion.anchors.actions import check_actions
 from scenemotion.anchors.sample import sample_anchors
@@ -25,7 +26,13 @@ from scenemotion.optimize.motion import optimize_sequence
 from scenemotion.pipeline.context import StageContext, scene_file
 from scenemotion.pipeline.outputs import write_outputs
 from scenemotion.pipeline.quality import finish_sample
-from scenemotion.pipeline.report import ok_entry, read_sequence_report, report_path, write_sequence_report
+from scenemotion.pipeline.report import (
+    ok_entry,
+    read_sequence_report,
+    report_path,
+    sample_folder_exists,
+    write_sequence_report,
+)
 from scenemotion.pipeline.request import SequenceJob
 from scenemotion.pipeline.results import SampleFailure
 from scenemotion.pipeline.store import StageStore
@@ -78,8 +85,25 @@ def raise_all_failed(ctx: StageContext, failures: list[SampleFailure]) -> None:
 
 
 def _save(ctx: StageContext, stage: str, result: Any, seconds: list[float]) -> StageRef:
-    """Put a stage's per-sample results (with their timings) into the store; the reference to pass on."""
-    return _ref(ctx, stage, ctx.store.put(stage, ctx.job.keys[stage], result, {"seconds": seconds}), seconds)
+    """Put a stage's per-sample results (with their timings) into the store; the reference to pass on,
+    with the stage's key numbers (`stage_numbers`) for logs."""
+    ref = _ref(ctx, stage, ctx.store.put(stage, ctx.job.keys[stage], result, {"seconds": seconds}), seconds)
+    return {**ref, "numbers": stage_numbers(stage, result)}
+
+
+def stage_numbers(stage: str, result: list[Any]) -> dict[str, Any]:
+    """What a person checks first in a stage's per-sample results: samples made and failed, and anchors
+    placed, path metres or frames — JSON-able, for one log line per stage."""
+    made = [r for r in result if not isinstance(r, SampleFailure)]
+    numbers: dict[str, Any] = {"samples": len(made), "failed": len(result) - len(made)}
+    if stage == "anchors":
+        numbers["anchors"] = int(sum(len(r.actions) for r in made))
+    elif stage == "planning":
+        numbers["path_m"] = round(float(sum(np.linalg.norm(np.diff(p.xy, axis=0), axis=1).sum()
+                                            for paths in made for p in paths)), 2)
+    elif stage in ("completion", "optimisation"):
+        numbers["frames"] = int(sum(len(r.transl) for r in made))
+    return numbers
 
 
 def preprocess(ctx: StageContext) -> StageRef:
@@ -90,7 +114,8 @@ def preprocess(ctx: StageContext) -> StageRef:
     ctx.scene_ = pre
     seconds = round(time.perf_counter() - t, 4)
     ctx.timings["preprocess"] = seconds
-    return {**_ref(ctx, "preprocess", str(pre.cache_uri or "memory"), seconds), "reused": bool(pre.cache_hit)}
+    return {**_ref(ctx, "preprocess", str(pre.cache_uri or "memory"), seconds), "reused": bool(pre.cache_hit),
+            "numbers": {"cache": "hit" if pre.cache_hit else "built"}}
 
 
 def anchors(ctx: StageContext) -> StageRef:
@@ -193,7 +218,11 @@ def export(ctx: StageContext) -> StageRef:
                           {k: (sample_seed(job.seed, k), f) for k, f in failures.items()})
     where = str(write_sequence_report(job, ctx.report, merge=ctx.merge_report)) if job.out is not None else "memory"
     ctx.samples, ctx.failures = samples, failures
-    return _ref(ctx, "export", where, round(time.perf_counter() - t, 4))
+    numbers = {"samples": len(samples), "failed": len(failures),
+               "frames": int(sum(len(smp.final.transl) for smp in samples))}
+    if samples:
+        numbers["non_collision"] = round(float(np.mean([smp.metrics["non_collision"] for smp in samples])), 4)
+    return {**_ref(ctx, "export", where, round(time.perf_counter() - t, 4)), "numbers": numbers}
 
 
 BODIES: dict[str, Callable[[StageContext], StageRef]] = {
@@ -217,10 +246,10 @@ def result_exists(stage: str, job: SequenceJob) -> bool:
         doc = read_sequence_report(job) if job.out is not None else None
         if doc is None:
             return False
-        folders = [Path(str(job.out)) / s["folder"] for s in doc.get("samples", []) if s.get("folder")]
+        folders = [s["folder"] for s in doc.get("samples", []) if s.get("folder")]
         made = job.samples - len(doc.get("failed_samples", []))
         return (doc.get("status") in ("ok", "partial") and doc.get("stage_keys", {}).get("export") == job.keys["export"]
-                and len(folders) == made and all(f.is_dir() for f in folders))
+                and len(folders) == made and all(sample_folder_exists(job, f) for f in folders))
     return StageStore(room.store).exists(stage, job.keys[stage])
 
 
