@@ -26,7 +26,7 @@ from scenemotion.errors import ConfigError
 from scenemotion.geometry.cache import default_cache_root
 from scenemotion.ids import STAGES
 from scenemotion.io.atomic import write_json_atomic
-from scenemotion.io.publish import Publisher, is_remote, local_folder, mirror_folder
+from scenemotion.io.publish import Publisher, is_remote, local_folder, state_mirror
 from scenemotion.pipeline.collection import SceneEntry, discover_scenes
 from scenemotion.pipeline.models import checkpoint_digests
 from scenemotion.pipeline.report import merge_reports, merge_store_reports
@@ -85,7 +85,7 @@ def output_root(out: str) -> str:
 
 def local_output(out: str) -> Path:
     """Where this machine finds the outputs of `out`: the folder, or the local mirror of the output store."""
-    return mirror_folder(str(out), state_dir() / "scratch") if is_remote(out) else local_folder(out)
+    return state_mirror(str(out)) if is_remote(out) else local_folder(out)
 
 
 def store_files(request: CollectionRequest) -> set[str] | None:
@@ -120,8 +120,10 @@ def _size(path: str) -> int:
 
 def max_in_flight() -> int:
     """How many room task runs may be submitted and not finished at once: `$SCENEMOTION_MAX_IN_FLIGHT`, else
-    twice the Dask workers now connected (each busy, one queued behind it), at least 2. Submitting thousands
-    at once makes thousands of Pending task runs in the API and futures in the scheduler."""
+    twice the Dask worker threads connected now (each busy, one queued behind it), at least 2. Submitting
+    thousands at once makes thousands of Pending task runs in the API and futures in the scheduler. Asked
+    again before each submission, so workers that join later (Slurm jobs leaving the queue, a scaled
+    deployment, an adaptive cluster) get rooms."""
     raw = os.environ.get("SCENEMOTION_MAX_IN_FLIGHT")
     if raw:
         try:
@@ -129,8 +131,13 @@ def max_in_flight() -> int:
         except ValueError:
             raise ConfigError(f"SCENEMOTION_MAX_IN_FLIGHT={raw!r}: give a whole number of rooms, e.g. 8") from None
     client = _dask_client()
-    workers = len(client.scheduler_info().get("workers", {})) if client is not None else 1
-    return max(2, 2 * workers)
+    if client is None:
+        return 2
+    try:
+        threads = sum(int(n) for n in client.nthreads().values())
+    except Exception:  # noqa: BLE001 — a scheduler that does not answer now: keep going with the least
+        threads = 1
+    return max(2, 2 * threads)
 
 
 def _dask_client() -> Any:
@@ -141,8 +148,9 @@ def _dask_client() -> Any:
 
 
 def dask_attempts(futures: Sequence[Any]) -> dict[int, int]:
-    """Per future (its index) how many times Dask ran its task: 1 + the times a worker died while it ran
-    (the scheduler's `suspicious` count); empty when the task runner is not Dask's."""
+    """Per future (its index) how many times Dask gave its task to a worker: 1 + the workers that died while
+    they held it (the scheduler's `suspicious` count: running it, or holding it queued behind the room they
+    ran); empty when the task runner is not Dask's."""
     client = _dask_client()
     keys = {i: getattr(getattr(f, "wrapped_future", None), "key", None) for i, f in enumerate(futures)}
     keys = {i: k for i, k in keys.items() if k is not None}
@@ -166,13 +174,15 @@ def room_tags(room: RoomJob) -> set[str]:
 
 @dataclass
 class RoomsRun:
-    """What `run_rooms` did: every room's outcome (in order), the rooms Dask ran more than once (index →
-    attempts), the rooms found finished and not submitted, the most room task runs in flight at once."""
+    """What `run_rooms` did: every room's outcome (in order), the rooms Dask gave to more than one worker
+    (index → attempts), the rooms found finished and not submitted, the most room task runs in flight at
+    once and the largest window it allowed."""
 
     outcomes: list[dict[str, Any]]
     retried: dict[int, int]
     skipped: int
     most_in_flight: int
+    window: int
 
 
 def _digested(room: RoomJob) -> RoomJob:
@@ -186,21 +196,23 @@ def _digested(room: RoomJob) -> RoomJob:
         return room
 
 
-def run_rooms(rooms: Sequence[RoomJob], window: int,
+def run_rooms(rooms: Sequence[RoomJob], window: Callable[[], int],
               finished: Callable[[RoomJob], RoomOutcome | None] | None = finished_room) -> RoomsRun:
-    """Every room as a room task, at most `window` submitted and unfinished at once; each result is taken
-    (and its Dask future released) as soon as it is done, so a worker that dies later holds no finished
-    room to recompute. A room that `finished` says is done in the stores is not submitted (checked as its
-    turn comes, so the workers start at once)."""
+    """Every room as a room task, at most `window()` submitted and unfinished at once; every result that is
+    done is taken (and its Dask future released) before more rooms are submitted, so a worker that dies
+    later holds no finished room to recompute. A room that `finished` says is done in the stores is not
+    submitted (checked as its turn comes, so the workers start at once)."""
     # largest rooms first: the last worker to finish then holds a small room, not a big one
     order = sorted(range(len(rooms)), key=lambda i: -_size(rooms[i].scene))
     ready: queue.Queue[int] = queue.Queue()
     inflight: dict[int, Any] = {}
     done: dict[int, dict[str, Any]] = {}
     retried: dict[int, int] = {}
-    most = skipped = nxt = 0
+    most = skipped = nxt = widest = 0
     while len(done) < len(rooms):
-        while nxt < len(order) and len(inflight) < window:
+        limit = window() if nxt < len(order) else 0
+        widest = max(widest, limit)
+        while nxt < len(order) and len(inflight) < limit:
             i = order[nxt]
             nxt += 1
             room = _digested(rooms[i]) if finished is not None else rooms[i]
@@ -214,21 +226,25 @@ def run_rooms(rooms: Sequence[RoomJob], window: int,
             most = max(most, len(inflight))
         if not inflight:
             continue
-        i = ready.get()
-        future = inflight.pop(i)
-        future.wait()
-        attempts = dask_attempts([future]).get(0, 1)
-        if attempts > 1:
-            retried[i] = attempts
-        state = future.state
-        if state.is_completed():
-            done[i] = state.result()
-        else:  # the room task itself died (a killed worker, memory limit): the room failed, the others count
-            done[i] = crashed_room(rooms[i], f"room task {state.name}: {state.message}").to_dict()
-        wrapped = getattr(future, "wrapped_future", None)
-        if wrapped is not None:
-            wrapped.release()
-    return RoomsRun([done[i] for i in range(len(rooms))], retried, skipped, most)
+        batch = [ready.get()]
+        while not ready.empty():  # everything done by now, taken and released before any refill
+            batch.append(ready.get())
+        futures = [inflight.pop(i) for i in batch]
+        for f in futures:
+            f.wait()
+        attempts = dask_attempts(futures)
+        for j, (i, future) in enumerate(zip(batch, futures)):
+            if attempts.get(j, 1) > 1:
+                retried[i] = attempts[j]
+            state = future.state
+            if state.is_completed():
+                done[i] = state.result()
+            else:  # the room task itself died (a killed worker, memory limit): the room failed, the others count
+                done[i] = crashed_room(rooms[i], f"room task {state.name}: {state.message}").to_dict()
+            wrapped = getattr(future, "wrapped_future", None)
+            if wrapped is not None:
+                wrapped.release()
+    return RoomsRun([done[i] for i in range(len(rooms))], retried, skipped, most, widest)
 
 
 def fan_out(request: CollectionRequest, rooms: Sequence[RoomJob] | None = None) -> dict[str, Any]:
@@ -241,9 +257,8 @@ def fan_out(request: CollectionRequest, rooms: Sequence[RoomJob] | None = None) 
     out_dir = request.local_out
     startup = start_workers()  # after the request's checks: bad arguments fail before any cluster starts
     t0 = time.perf_counter()
-    window = max_in_flight()
     resubmit = os.environ.get("SCENEMOTION_RESUBMIT_FINISHED") == "1"
-    run = run_rooms(rooms, window, None if resubmit else finished_room)
+    run = run_rooms(rooms, max_in_flight, None if resubmit else finished_room)
     outcomes, retried = run.outcomes, run.retried
     if run.skipped:
         get_run_logger().info("%d of %d rooms were finished in the stores for their current keys: not submitted",
@@ -263,7 +278,7 @@ def fan_out(request: CollectionRequest, rooms: Sequence[RoomJob] | None = None) 
     summary = {"format": SUMMARY_FORMAT, "flow_run": flow_run.get_name(), "flow_run_id": str(flow_run.get_id()),
                "scenes": len(outcomes), "failed": len(failures), "failures": failures, "stages": stages,
                "retried": {outcomes[i]["scene_id"]: a for i, a in sorted(retried.items())},
-               "finished_before": run.skipped, "max_in_flight": run.most_in_flight, "window": window,
+               "finished_before": run.skipped, "max_in_flight": run.most_in_flight, "window": run.window,
                "checkpoints": request.checkpoints, "config_digest": request.config.digest(),
                "startup_s": round(startup, 3), "seconds": round(time.perf_counter() - t0, 3),
                "rooms": {o["scene_id"]: o for o in outcomes}}

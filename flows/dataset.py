@@ -36,6 +36,22 @@ from tasks.rooms import make_room
 ROOM_KINDS = ["bedroom", "living", "office", "dining"]
 
 
+def publish_rooms(store: Publisher, base: Path, kinds: list[str], first_seed: int) -> list[str]:
+    """Procedural rooms made in this process under `base/rooms/` and published to `store` (mesh and sidecars,
+    each only when the store lacks it); their URIs in the store."""
+    from scenemotion.datasets.rooms import make_room as build
+
+    uris = []
+    for i, kind in enumerate(kinds):
+        rel = f"rooms/{kind}_{first_seed + i}.ply"
+        if not store.exists(rel):
+            mesh = Path(build(kind, first_seed + i, base / "rooms").mesh)
+            store.put_files(base, [str(p.relative_to(base)) for p in sorted(mesh.parent.glob(mesh.stem + ".*"))
+                                   if p.is_file()], last=(rel,))
+        uris.append(store.url(rel))
+    return uris
+
+
 @flow(name="generate-dataset", task_runner=dask_runner(), log_prints=True)
 def generate_dataset(root: str = "datasets", name: str = "scenemotion", scenes: list[str] | None = None,
                      rooms: int = 4, room_kinds: list[str] = ROOM_KINDS, room_seed: int = 0,  # noqa: B006
@@ -49,16 +65,13 @@ def generate_dataset(root: str = "datasets", name: str = "scenemotion", scenes: 
     allowed = configured_root(scene_root) if scenes is not None else None  # rooms it makes itself are its own
     if scenes is None:
         kinds = [room_kinds[i % len(room_kinds)] for i in range(rooms)]
-        futures = [fresh(make_room, base / "rooms" / f"{k}_{room_seed + i}.ply").submit(k, room_seed + i,
-                                                                                     str(base / "rooms"))
-                   for i, k in enumerate(kinds)]
-        scenes = [f.result() for f in futures]
-        if is_remote(base_uri):  # the rooms go to the store too: workers on other machines read them there
-            store = Publisher(base_uri)
-            made = [Path(s) for s in scenes]
-            store.put_files(base, [str(p.relative_to(base)) for m in made
-                                   for p in sorted(m.parent.glob(m.stem + ".*")) if p.is_file()])
-            scenes = [store.url(str(m.relative_to(base))) for m in made]
+        if is_remote(base_uri):  # made here (cheap), then into the store, where every worker reads them
+            scenes = publish_rooms(Publisher(base_uri), base, kinds, room_seed)
+        else:
+            futures = [fresh(make_room, base / "rooms" / f"{k}_{room_seed + i}.ply").submit(k, room_seed + i,
+                                                                                         str(base / "rooms"))
+                       for i, k in enumerate(kinds)]
+            scenes = [f.result() for f in futures]
     request = collection_request(scenes, actions, samples, seed, base_uri, cache, populate_config(config, checkpoints),
                                  up, allowed)
     room_jobs = [with_scene_digest(r) for r in request.rooms()]  # each scene's sha256 once: version and stage keys

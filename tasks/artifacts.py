@@ -71,7 +71,9 @@ def room_markdown(room: RoomJob, outcome: dict[str, Any]) -> str:
         parts.append(markdown_table(["sequence", "sample", *(c for _, c, _ in ROOM_COLUMNS)], rows))
     if failed:
         parts.append("## Failed\n\n" + markdown_table(["sequence", "error"], failed))
-    if room.out is not None:
+    if room.publish:
+        parts.append(f"Outputs: `{room.publish}/{room.scene_id}`")
+    elif room.out is not None:
         folder = Path(room.out) / room.scene_id
         parts.append(f"Outputs: [{folder}]({folder.as_uri() if folder.is_absolute() else folder})")
     return "\n\n".join(parts)

@@ -9,7 +9,9 @@ Skipped only where PostgreSQL cannot run (`tests/postgres.py`).
 
 from __future__ import annotations
 
+import contextlib
 import re
+import signal
 import time
 import uuid
 from collections.abc import Iterator
@@ -54,16 +56,31 @@ def on_postgres(postgres_url: str, tmp_path_factory: pytest.TempPathFactory) -> 
 
 
 @pytest.fixture(scope="module")
-def runs(on_postgres: str, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """The first collection of the 20 rooms and its rerun on the same out and cache folders."""
+def runs(on_postgres: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    """The first collection of the 20 rooms and its rerun on the same out and cache folders. The first run
+    starts its server (on PostgreSQL) and keeps it, the rerun reuses it, and it runs on while the tests
+    read the database (it records task runs from events, a moment after they ran); stopped at the end."""
     folder = tmp_path_factory.mktemp("postgres_rooms")
     rooms = [make_room(KINDS[i % len(KINDS)], seed, folder).mesh for i, seed in enumerate(SEEDS)]
     out, cache = tmp_path_factory.mktemp("postgres_out"), tmp_path_factory.mktemp("postgres_cache")
-    done = []
-    for _ in range(2):
-        done.append(flows_collection.run_collection(rooms, ACTIONS, samples=1, seed=0, out=str(out), cache=str(cache),
-                                                    workers=2, config=OVERRIDES))
-    return {"rooms": rooms, "first": done[0], "rerun": done[1], "url": on_postgres}
+    done, servers = [], []
+    try:
+        for _ in range(2):
+            done.append(flows_collection.run_collection(rooms, ACTIONS, samples=1, seed=0, out=str(out),
+                                                        cache=str(cache), workers=2, config=OVERRIDES,
+                                                        keep_server=True, on_server=servers.append))
+        yield {"rooms": rooms, "first": done[0], "rerun": done[1], "url": on_postgres}
+    finally:
+        import psutil
+
+        for pid in {srv.pid for srv in servers if srv.pid}:  # before PostgreSQL stops under it
+            with contextlib.suppress(psutil.NoSuchProcess):
+                proc = psutil.Process(pid)
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=15)
+                except psutil.TimeoutExpired:
+                    proc.kill()
 
 
 def _task_runs(url: str, flow_run_id: str, expected: int) -> list[tuple[str, str]]:
@@ -114,6 +131,6 @@ def test_a_rerun_submits_no_finished_room_and_reports_every_stage_cached(runs: d
     assert summary["scenes"] == len(SEEDS) and summary["failed"] == 0
     assert summary["finished_before"] == len(SEEDS) and summary["max_in_flight"] == 0
     assert summary["stages"] == {s: {"cached": len(SEEDS), "computed": 0} for s in STAGE_NAMES}
-    time.sleep(2.0)  # the server stopped after the run; anything it was sent is written by now
+    time.sleep(2.0)  # anything the server was sent is written by now
     rows = query(runs["url"], "SELECT name FROM task_run WHERE flow_run_id = $1", uuid.UUID(summary["flow_run_id"]))
     assert rows == []

@@ -22,9 +22,8 @@ import pytest
 from object_store import make_bucket, moto_available, s3_endpoint
 
 from scenemotion.config import DEFAULT_POPULATE
-from scenemotion.io.publish import mirror_folder
+from scenemotion.io.publish import state_mirror
 from scenemotion.pipeline import load_pipeline_models, populate
-from scenemotion.pipeline.request import RoomJob
 
 from conftest import SAMPLE_SCENES
 
@@ -45,12 +44,12 @@ def _local_files(root: Path) -> dict[str, str]:
 
 def test_populate_publishes_every_file_to_a_memory_store_and_a_rerun_with_fewer_samples_removes_the_rest(
         tmp_path, monkeypatch) -> None:
-    monkeypatch.chdir(tmp_path)  # the mirror lives in the scratch folder under the working directory
+    monkeypatch.setenv("SCENEMOTION_STATE", str(tmp_path / "state"))  # the mirror lives in its scratch folder
     uri = f"memory://sm-{uuid.uuid4().hex[:8]}/out"
     fs, base = fsspec.core.url_to_fs(uri)
     models = load_pipeline_models(CHEAP)
     populate(ROOM, ("sit", "stand"), 2, 3, CHEAP, out=uri, cache_root=str(tmp_path / "cache"), models=models)
-    mirror = mirror_folder(uri, RoomJob.scratch)
+    mirror = state_mirror(uri)
     store = _store_files(fs, base)
     seq = "bedroom_0/sit-stand_seed3"
     for rel in ("report.json", f"{seq}/report.json", f"{seq}/sample_0/motion.npz", f"{seq}/sample_1/motion.glb",

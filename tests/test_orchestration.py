@@ -138,13 +138,20 @@ def test_runs_read_in_the_ui_names_tags_key_log_lines_and_artifacts(first, rooms
         flow_logs = client.read_logs(log_filter=LogFilter(flow_run_id=LogFilterFlowRunId(any_=[summary["flow_run_id"]])))
         table = next(m.message for m in flow_logs if m.message.startswith("collection summary"))
         assert "3 of 4 rooms ok" in table and "optimisation" in table and "failed broken:" in table
-        room_art = client.read_artifacts(artifact_filter=ArtifactFilter(key=ArtifactFilterKey(any_=["room-living-0"])))
-        assert room_art and "| sit-stand_seed3 | 0 |" in room_art[0].data and str(out) in room_art[0].data
-        broken = client.read_artifacts(artifact_filter=ArtifactFilter(key=ArtifactFilterKey(any_=["room-broken"])))
-        assert broken and "## Failed" in broken[0].data and "UnreadableSceneError" in broken[0].data
-        coll = client.read_artifacts(artifact_filter=ArtifactFilter(key=ArtifactFilterKey(
-            any_=[f"collection-{out.name.replace('_', '-')}"])))
-        assert coll and "3 of 4 rooms ok" in coll[0].data and "| broken |" in coll[0].data
+        this_run = FlowRunFilter(id=FlowRunFilterId(any_=[summary["flow_run_id"]]))  # the database is shared
+
+        def artifact(key: str) -> str:
+            found = client.read_artifacts(artifact_filter=ArtifactFilter(key=ArtifactFilterKey(any_=[key])),
+                                          flow_run_filter=this_run)
+            assert len(found) == 1, (key, found)
+            return found[0].data
+
+        room_art = artifact("room-living-0")
+        assert "| sit-stand_seed3 | 0 |" in room_art and str(out) in room_art
+        broken = artifact("room-broken")
+        assert "## Failed" in broken and "UnreadableSceneError" in broken
+        coll = artifact(f"collection-{out.name.replace('_', '-')}")
+        assert "3 of 4 rooms ok" in coll and "| broken |" in coll
     assert 2 <= summary["max_in_flight"] <= summary["window"] == 4  # 2 workers: never all rooms at once
 
 

@@ -4,9 +4,11 @@ a local mirror folder of this machine with the local guarantees (`io.atomic`), t
 Publishing a file uploads it under a temporary key beside its target (`.tmp-<token>-<name>`) and moves
 it onto the target, so a reader never sees part of an object; a sequence's `report.json` is published
 after its sample files and frame rows, the stale objects of an earlier run are removed after that, and
-a dataset's `manifest.json` is published last of all. Readers that trust the report (or the manifest)
-therefore always see one run's files. The mirror lives under the run's scratch folder, one per output
-URI; any machine can rebuild it from the store (`pull`).
+a dataset's `manifest.json` is published last of all. As with the local folders (a sample folder is
+renamed into place, then the next), a reader during a rerun's publish may see some of the new run's
+objects beside the old report; once the report is there, every object it lists is that run's. The
+mirror lives under the run's scratch folder, one per output URI; any machine rebuilds what it needs
+of it from the store (`pull`).
 """
 
 from __future__ import annotations
@@ -44,6 +46,11 @@ def local_folder(out: str | Path) -> Path:
 def mirror_folder(uri: str, scratch: str | Path) -> Path:
     """This machine's local mirror of the output store `uri` (under `scratch`, one folder per URI)."""
     return Path(scratch).resolve() / "outputs" / sha256_json(uri.rstrip("/"))[:16]
+
+
+def state_mirror(uri: str) -> Path:
+    """The local mirror of `uri` under this machine's state folder (`$SCENEMOTION_STATE`, default `.scenemotion`)."""
+    return mirror_folder(uri, Path(os.environ.get("SCENEMOTION_STATE", ".scenemotion")) / "scratch")
 
 
 class Publisher:
@@ -85,17 +92,21 @@ class Publisher:
             self.put(root / rel, rel)
         return order
 
-    def put_tree(self, root: Path, folder: str, last: Sequence[str] = (), prune: bool = True) -> list[str]:
-        """Publish every file under `root/folder` (names starting with "." are staging, skipped), `last` ones
-        (relative to `folder`) at the end; with `prune`, then remove the objects under `folder` that the
-        local folder no longer has (an earlier run's samples)."""
+    def put_tree(self, root: Path, folder: str, last: Sequence[str] = (), prune: bool = True,
+                 before_last: Sequence[str] = ()) -> list[str]:
+        """Publish every file under `root/folder` (names starting with "." are staging, skipped), then the
+        files `before_last` (relative to `root`), then the `last` ones (relative to `folder`); with `prune`,
+        then remove the objects under `folder` that the local folder no longer has (an earlier run's samples)."""
         local = root / folder
         rels = [str(p.relative_to(root)) for p in sorted(local.rglob("*"))
                 if p.is_file() and not any(part.startswith(".") for part in p.relative_to(local).parts)]
-        done = self.put_files(root, rels, [f"{folder}/{name}" for name in last])
+        tail = [f"{folder}/{name}" for name in last]
+        done = self.put_files(root, [r for r in rels if r not in tail])
+        done += self.put_files(root, before_last)
+        done += self.put_files(root, [r for r in rels if r in tail], tail)
         if prune:
             keep = {self.key(r) for r in done}
-            for key in self.fs.find(self.key(folder)):
+            for key in self.fs.find(self.key(folder)):  # only under `folder`: `before_last` files stay
                 if key not in keep:
                     self.fs.rm(key)
         return done

@@ -66,6 +66,31 @@ def _listed(rel: str, ok: set[tuple[str, str]]) -> bool:
     return seq is None or seq in ok
 
 
+def store_digests(version_dir: Path, store: Publisher, rels: list[str],
+                  ok: set[tuple[str, str]]) -> dict[str, tuple[Any, ...]]:
+    """(sha256, bytes[, rows]) of every object `rels` of a version in an output store, without reading the
+    objects back where it can: a sequence's files from its report (`files`, recorded as it was published),
+    the files this process wrote or pulled from their copy in the mirror; any other object is streamed."""
+    known: dict[str, tuple[Any, ...]] = {}
+    for scene_id, seq in sorted(ok):
+        try:
+            rep = json.loads((version_dir / scene_id / seq / "report.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        for rel, f in (rep.get("files") or {}).items():
+            known[rel] = (f["sha256"], f["bytes"], *([f["rows"]] if "rows" in f else []))
+    digests: dict[str, tuple[Any, ...]] = {}
+    for rel in rels:
+        local = version_dir / rel
+        if rel in known:
+            digests[rel] = known[rel]
+        elif local.is_file() and local.stat().st_size == store.fs.size(store.key(rel)):
+            digests[rel] = (sha256_file(local), local.stat().st_size)
+        else:
+            digests[rel] = store.sha256(rel)
+    return digests
+
+
 def write_manifest(version_dir: Path, name: str, version: str, inputs: dict[str, Any],
                    store: Publisher | None = None) -> dict[str, Any]:
     """samples.parquet, manifest.json (last) and LATEST for a populated version folder; returns the manifest.
@@ -85,7 +110,7 @@ def write_manifest(version_dir: Path, name: str, version: str, inputs: dict[str,
           for seq, rec in scene.get("sequences", {}).items() if rec.get("status") in ("ok", "partial")}
     if store is not None:
         rels = [r for r in store.files() if _listed(r, ok)]
-        digests = {r: store.sha256(r) for r in rels}
+        digests = store_digests(version_dir, store, rels, ok)
     else:
         rels = sorted(str(p.relative_to(version_dir)) for p in version_dir.rglob("*") if p.is_file())
         rels = [r for r in rels if _listed(r, ok)]
@@ -94,10 +119,12 @@ def write_manifest(version_dir: Path, name: str, version: str, inputs: dict[str,
     for rel in rels:
         entry: dict[str, Any] = {"path": rel, "sha256": digests[rel][0], "bytes": int(digests[rel][1])}
         if rel.startswith("frames/") and rel.endswith(".parquet"):
-            meta_path = version_dir / rel
-            if store is not None and not meta_path.is_file():
-                store.pull(rel, version_dir)
-            entry["rows"] = pq.read_metadata(meta_path).num_rows
+            n_rows = digests[rel][2] if len(digests[rel]) > 2 else None
+            if n_rows is None:
+                if store is not None and not (version_dir / rel).is_file():
+                    store.pull(rel, version_dir)
+                n_rows = pq.read_metadata(version_dir / rel).num_rows
+            entry["rows"] = int(n_rows)
         files.append(entry)
     metrics = {}
     for k in SUMMARY_METRICS:

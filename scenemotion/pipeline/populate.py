@@ -18,7 +18,7 @@ from scenemotion.anchors.actions import check_actions
 from scenemotion.config import DEFAULT_POPULATE, PopulateConfig
 from scenemotion.errors import ConfigError, ScenemotionError
 from scenemotion.ids import scene_id_of
-from scenemotion.io.publish import Publisher, is_remote, local_folder, mirror_folder
+from scenemotion.io.publish import Publisher, is_remote, local_folder, state_mirror
 from scenemotion.pipeline.context import SampleCallback
 from scenemotion.pipeline.models import PipelineModels, load_pipeline_models
 from scenemotion.pipeline.report import record_failure, scenes_recorded
@@ -48,8 +48,11 @@ def populate(scene: str | Path, actions: Sequence[str], n_samples: int = 1, seed
     scene = Path(scene)
     publish = str(out).rstrip("/") if is_remote(out) else None
     if publish:  # an output store: written into this machine's mirror of it, then published (`io.publish`)
-        Publisher(publish)
-        out = mirror_folder(publish, RoomJob.scratch)
+        store = Publisher(publish)
+        out = state_mirror(publish)
+        for rel in store.glob(f"{scene_id_of(scene)}/*/report.json"):  # what the store holds for this id
+            store.pull(rel, out)
+        _check_scene_id_free(out, scene)
     elif out is not None:
         out = local_folder(out)
         _check_scene_id_free(out, scene)

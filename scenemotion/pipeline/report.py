@@ -11,6 +11,9 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
 
+import pyarrow.parquet as pq
+
+from scenemotion.digest import sha256_file
 from scenemotion.io.atomic import write_json_atomic
 from scenemotion.io.frame_table import frames_file
 from scenemotion.io.publish import Publisher
@@ -69,10 +72,28 @@ def failed_entry(job: SequenceJob, exc: BaseException | str,
     return entry
 
 
+def sequence_file_digests(job: SequenceJob) -> dict[str, dict[str, Any]]:
+    """Path (relative to `out`) → sha256, bytes (and rows of the frame table) of every file the sequence
+    publishes besides its report: its sample files, its frame rows, the room's GLB."""
+    out = Path(str(job.out))
+    folder = sequence_folder(out, job.scene_id, job.sequence_id)
+    files = [p for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "report.json"
+             and not any(part.startswith(".") for part in p.relative_to(folder).parts)]
+    frames = frames_file(out, job.scene_id, job.sequence_id)
+    files += [p for p in (frames, out / job.scene_id / "room.glb") if p.is_file()]
+    digests = {}
+    for p in files:
+        entry: dict[str, Any] = {"sha256": sha256_file(p), "bytes": p.stat().st_size}
+        if p == frames:
+            entry["rows"] = pq.read_metadata(p).num_rows
+        digests[str(p.relative_to(out))] = entry
+    return digests
+
+
 def publish_sequence(job: SequenceJob, made_samples: bool) -> None:
-    """Publish the sequence to the job's output store (`io.publish`): when this run made samples, its frame rows,
-    the room's GLB and every file of the sequence folder with report.json last, then the objects an earlier
-    run left there are removed; when it failed, only its report (the earlier samples stay as they are)."""
+    """Publish the sequence to the job's output store (`io.publish`): when this run made samples, its sample
+    files, then its frame rows and the room's GLB, then report.json, then the objects an earlier run left in
+    the sequence folder are removed; when it failed, only its report (the earlier samples stay as they are)."""
     if not job.room.publish:
         return
     pub, out = Publisher(job.room.publish), Path(str(job.out))
@@ -80,9 +101,11 @@ def publish_sequence(job: SequenceJob, made_samples: bool) -> None:
     if not made_samples:
         pub.put_files(out, [f"{folder}/report.json"])
         return
+    # the sample files first, then the frame rows and the room (what readers of the sequence look up by
+    # its report), the report last, then the stale objects of an earlier run
     extras = [frames_file(out, job.scene_id, job.sequence_id), out / job.scene_id / "room.glb"]
-    pub.put_files(out, [str(p.relative_to(out)) for p in extras if p.is_file()])
-    pub.put_tree(out, folder, last=("report.json",), prune=True)
+    pub.put_tree(out, folder, before_last=[str(p.relative_to(out)) for p in extras if p.is_file()],
+                 last=("report.json",), prune=True)
 
 
 def write_sequence_report(job: SequenceJob, entry: dict[str, Any], merge: bool = True) -> Path:
@@ -92,9 +115,12 @@ def write_sequence_report(job: SequenceJob, entry: dict[str, Any], merge: bool =
     Concurrent writers can each merge and the last rename wins, possibly without another's sequence: a
     collection therefore writes with `merge=False` and merges once when every room is done."""
     path = report_path(job)
+    made = entry.get("status") in ("ok", "partial")
+    if job.room.publish and made:  # what a dataset manifest lists, without reading the objects back
+        entry = {**entry, "files": sequence_file_digests(job)}
     write_json_atomic(path, {"format": REPORT_FORMAT, "scene_id": job.scene_id, "sequence_id": job.sequence_id,
                              **entry})
-    publish_sequence(job, entry.get("status") in ("ok", "partial"))
+    publish_sequence(job, made)
     if merge and job.room.publish:
         merge_store_reports(job.room.publish, Path(str(job.out)))
     elif merge:

@@ -114,9 +114,9 @@ def finished_room(room: RoomJob) -> RoomOutcome | None:
     except Exception:  # noqa: BLE001 — anything unclear: the room task decides
         return None
     outcome = RoomOutcome(scene_id=room.scene_id, scene=room.scene)
-    for job in jobs:
+    for n, job in enumerate(jobs):  # preprocessing counts once per room, as `run_room` records it
         stages = {s: {"key": job.keys[s], "cached": True, "compute_s": 0.0, "call_s": 0.0, "uri": "stores"}
-                  for s in STAGES}
+                  for s in STAGES if s != "preprocess" or n == 0}
         outcome.sequences[job.sequence_id] = {"status": "ok", "error": None, "stages": stages}
     return outcome
 
