@@ -64,7 +64,7 @@ class ApiServer:
     def stop(self) -> None:
         """Stop the server if this process started it (a reused or external one keeps running)."""
         if self.started and self.pid:
-            _drain_prefect_queues()
+            drain_prefect_queues()
             _terminate_tree(self.pid)
             self.started = False
             with contextlib.suppress(ValueError):
@@ -92,7 +92,7 @@ def _terminate_tree(pid: int, timeout_s: float = 10.0) -> None:
             p.kill()
 
 
-def _drain_prefect_queues() -> None:
+def drain_prefect_queues() -> None:
     """Send the logs and events Prefect still queues for the API before the server goes away."""
     from prefect.events.worker import EventsWorker
     from prefect.logging.handlers import APILogWorker

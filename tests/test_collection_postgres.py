@@ -73,6 +73,9 @@ def runs(on_postgres: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator
     finally:
         import psutil
 
+        from flows.runtime import drain_prefect_queues
+
+        drain_prefect_queues()  # what this process still queues for the kept server, before it goes away
         for pid in {srv.pid for srv in servers if srv.pid}:  # before PostgreSQL stops under it
             with contextlib.suppress(psutil.NoSuchProcess):
                 proc = psutil.Process(pid)
