@@ -31,7 +31,13 @@ from scenemotion.pipeline.collection import SceneEntry, discover_scenes
 from scenemotion.pipeline.models import checkpoint_digests
 from scenemotion.pipeline.report import merge_reports, merge_store_reports
 from scenemotion.pipeline.request import CollectionRequest, RoomJob
-from scenemotion.pipeline.runner import RoomOutcome, crashed_room, finished_room, with_scene_digest
+from scenemotion.pipeline.runner import (
+    RoomOutcome,
+    crashed_room,
+    digest_is_cheap,
+    finished_room,
+    with_scene_digest,
+)
 from tasks import state_dir
 from tasks.artifacts import artifact_key, collection_markdown, summary_text
 from tasks.room import room_task
@@ -188,7 +194,7 @@ class RoomsRun:
 def _digested(room: RoomJob) -> RoomJob:
     """The room with its scene's sha256 when the scene is a local file (hashed once, here, not again in the
     room task); as it is otherwise, or when the file cannot be read (the room task then reports it)."""
-    if room.scene_sha256 or "://" in room.scene or room.region is not None:
+    if room.scene_sha256 or not digest_is_cheap(room):
         return room
     try:
         return with_scene_digest(room)

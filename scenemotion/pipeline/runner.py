@@ -98,13 +98,18 @@ def run_room(room: RoomJob, call: StageCall, merge_report: bool = False) -> Room
     return outcome
 
 
+def digest_is_cheap(room: RoomJob) -> bool:
+    """Whether the room's scene digest can be taken here without a download or a region cut: a local file."""
+    return "://" not in room.scene and room.region is None
+
+
 def finished_room(room: RoomJob) -> RoomOutcome | None:
     """The outcome of a room whose every sequence is already in the stores for its current keys (the report
     of the same export key, every sample folder of it present: `result_exists`), without running or
     submitting anything; None when some sequence still has work (or the room has no digest yet and its scene
     is not a local file: that digest would need a download here). A rerun of a finished collection is then
     a read of its reports."""
-    if room.store is None or room.out is None or (not room.scene_sha256 and ("://" in room.scene or room.region)):
+    if room.store is None or room.out is None or not (room.scene_sha256 or digest_is_cheap(room)):
         return None
     try:
         room = with_scene_digest(room)
