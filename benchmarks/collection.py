@@ -2,7 +2,7 @@
 orchestration overhead per room, and peak memory per worker.
 
     python benchmarks/collection.py [--rooms 6] [--actions sit,stand] [--samples 1] [--workers 1,2]
-                                    [--iterations 100] [--keep DIR]
+                                    [--iterations N] [--keep DIR]
 
 Rooms: the shipped sample rooms plus procedural ones (`make_room`) up to `--rooms`. Each worker count
 runs cold (fresh scene cache and stage store: preprocessing included) against one local Prefect
@@ -58,7 +58,8 @@ def main() -> None:
     ap.add_argument("--actions", default="sit,stand")
     ap.add_argument("--samples", type=int, default=1)
     ap.add_argument("--workers", default="1,2")
-    ap.add_argument("--iterations", type=int, default=100, help="motion optimisation iterations")
+    ap.add_argument("--iterations", type=int, default=None,
+                    help="motion optimisation iterations (default: the config's, MotionOptimConfig.iterations)")
     ap.add_argument("--keep", default=None, help="keep outputs here (default: a temporary folder)")
     ap.add_argument("--pin", action="store_true", help="pin each worker to one core (SCENEMOTION_PIN_WORKERS=1): "
                     "the 1-worker run then uses one core, as the scaling target assumes")
@@ -72,7 +73,9 @@ def main() -> None:
     work = Path(args.keep or tempfile.mkdtemp(prefix="bench-collection-"))
     (work / "rooms").mkdir(parents=True, exist_ok=True)
     rooms = make_rooms(args.rooms, work / "rooms")
-    overrides = {"optim": {"iterations": args.iterations}, "preview": False, "glb": False}
+    overrides = {"preview": False, "glb": False}
+    if args.iterations is not None:
+        overrides["optim"] = {"iterations": args.iterations}
     counts = [int(w) for w in args.workers.split(",")]
     server = api_server()
     rows = []
@@ -89,7 +92,8 @@ def main() -> None:
     finally:
         server.stop()
 
-    print(f"\n{len(rooms)} rooms × '{args.actions}' × {args.samples} sample(s), optimisation {args.iterations} it., "
+    iterations = args.iterations if args.iterations is not None else "default"
+    print(f"\n{len(rooms)} rooms × '{args.actions}' × {args.samples} sample(s), optimisation {iterations} it., "
           f"workers {'pinned to one core each' if args.pin else 'unpinned'}")
     print(f"{'run':<26}{'start-up s':>11}{'flow s':>9}{'rooms/min':>11}{'Σ stage s':>11}"
           f"{'overhead/room s':>17}{'overhead %':>12}{'peak RSS/worker MB':>20}{'failed':>8}")

@@ -1,82 +1,246 @@
-"""Time of one `populate` (a sample room, 3 actions, 1 sample) per stage, and peak memory.
+"""Throughput of `populate` end to end (frames per second on one core) and the quality it buys, for this tree
+and for a baseline git ref side by side, in one run.
 
-    python benchmarks/populate.py [--scene data/scenes/apartment_0.ply] [--actions sit,lie,stand]
-                                  [--repeat 3] [--threads 1] [--out /tmp/populate_bench]
+    python benchmarks/populate.py [--baseline eaee205] [--unseen 3] [--samples 2] [--repeat 3]
+                                  [--threads 1] [--corpus DIR] [--keep DIR] [--config JSON]
 
-Models are loaded once (timed apart); the scene's preprocessing is a cache hit after the first
-(untimed) warm-up run, as it is for any room populated again. Prints the median over `--repeat` runs
-with different seeds, the min–max spread (the machine is shared: read ratios, not absolute numbers)
-and the peak resident memory of the process.
+Rooms: the three sample rooms (data/scenes) and `--unseen` make-room rooms the training corpus never used
+(seeds 100…); actions sit,lie,stand (lie left out where a room has neither bed nor sofa), `--samples`
+samples per room, default outputs (preview, GLB, BVH), preprocessing cached (an untimed warm-up per room).
+Each code runs in its own process (the baseline from a `git worktree` of `--baseline`; its checkpoints are
+those of that ref), one torch thread, models loaded once; a run is one room × one seed, timed whole;
+frames/s = frames / seconds over all rooms of a repeat, median over `--repeat` seeds.
+
+Quality is measured by this tree's code on the motion.npz files both codes wrote, so the two columns use one
+ruler: non-collision, frames ≥ 5 cm deep, floating frames (no vertex within 3 cm), contact within 2 cm,
+mid-stance ankle speed, largest vertex move per frame, APD (the samples of a run, joints resampled to 60
+frames) and, with `--corpus` (a `scenemotion corpus build` folder), FD of the frame features against its
+frames (Table 3's features).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import torch
-
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from measure import peak_rss_mb  # noqa: E402
-
-from scenemotion.config import DEFAULT_POPULATE  # noqa: E402
-from scenemotion.pipeline import load_pipeline_models, populate  # noqa: E402
-
 STAGES = ("anchors", "planning", "completion", "optimisation", "body", "metrics")
+KINDS = ("bedroom", "living", "apartment", "office", "dining")
+
+
+# ---- the worker: one code's runs, in its own process ------------------------------------------------------
+
+def worker(args: argparse.Namespace) -> None:
+    """Run every room × repeat with the code importable from `args.tree`; write timings to `args.result`."""
+    sys.path.insert(0, str(Path(args.tree).resolve()))
+    sys.path.insert(1, str(ROOT / "benchmarks"))
+    import torch
+    from measure import peak_rss_mb
+
+    import scenemotion
+    from scenemotion.config import DEFAULT_POPULATE, with_overrides
+    from scenemotion.pipeline import load_pipeline_models, populate
+
+    config = with_overrides(DEFAULT_POPULATE, json.loads(args.config_json or "{}"))
+    print(f"code: {Path(scenemotion.__file__).parent}", file=sys.stderr)
+    torch.set_num_threads(args.threads)
+    rooms = json.loads(Path(args.rooms_json).read_text())
+    models = load_pipeline_models(config)
+    out = Path(args.out)
+    runs = []
+    for room in rooms:  # warm-up: preprocessing into the cache, first calls
+        populate(room["mesh"], room["actions"], 1, 1000, config, out=out / "warmup",
+                 cache_root=args.cache, models=models)
+    for r in range(args.repeat):
+        for room in rooms:
+            t = time.perf_counter()
+            res = populate(room["mesh"], room["actions"], args.samples, r, config, out=out / f"run{r}",
+                           cache_root=args.cache, models=models)
+            seconds = time.perf_counter() - t
+            stages = {s: sum(x.timings_s.get(s, 0.0) for x in res.samples) for s in STAGES}
+            stages["export"] = res.report["timings_s"].get("export", 0.0)
+            runs.append({"repeat": r, "room": room["name"], "seconds": seconds, "stages": stages,
+                         "frames": sum(int(x.metrics["frames"]) for x in res.samples),
+                         "failed": len(res.failures), "folder": str(out / f"run{r}" / Path(room["mesh"]).stem)})
+    Path(args.result).write_text(json.dumps({"runs": runs, "peak_rss_gb": peak_rss_mb() / 1024}))
+
+
+# ---- the parent: rooms, the two codes, quality on one ruler -----------------------------------------------
+
+def make_rooms(n_unseen: int, folder: Path) -> list[dict]:
+    sys.path.insert(0, str(ROOT))
+    from scenemotion.datasets.rooms import make_room
+    from scenemotion.io.layout import load_furniture
+
+    rooms = [{"name": p.stem, "mesh": str(p), "actions": ["sit", "lie", "stand"]}
+             for p in sorted((ROOT / "data" / "scenes").glob("*.ply"))]
+    for i in range(n_unseen):
+        kind, seed = KINDS[i % len(KINDS)], 100 + i
+        files = make_room(kind, seed, folder)
+        labels = {item.label for item in load_furniture(files.furniture).items}
+        actions = [a for a in ("sit", "lie", "stand") if a != "lie" or labels & {"bed", "sofa"}]
+        rooms.append({"name": f"{kind}_{seed}", "mesh": str(files.mesh), "actions": actions})
+    return rooms
+
+
+def baseline_tree(ref: str, folder: Path) -> Path:
+    """A detached worktree of `ref` (removed by the caller's temporary folder; pruned from git afterwards)."""
+    tree = folder / f"baseline-{ref}"
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "--force", str(tree), ref], check=True,
+                   capture_output=True)
+    return tree
+
+
+def run_code(label: str, tree: Path, args: argparse.Namespace, rooms_json: Path, work: Path) -> dict:
+    result = work / f"{label}.json"
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--tree", str(tree), "--rooms-json",
+           str(rooms_json), "--out", str(work / label), "--result", str(result), "--cache", str(work / "cache"),
+           "--samples", str(args.samples), "--repeat", str(args.repeat), "--threads", str(args.threads)]
+    if label == "current" and args.config:
+        cmd += ["--config-json", args.config]
+    env = {**os.environ, "OMP_NUM_THREADS": str(args.threads), "PYTHONPATH": str(tree)}
+    t = time.perf_counter()
+    subprocess.run(cmd, check=True, env=env, cwd=str(tree))
+    print(f"{label}: {time.perf_counter() - t:.0f} s", file=sys.stderr)
+    return json.loads(result.read_text())
+
+
+def quality(runs: list[dict], rooms: list[dict], corpus: str | None) -> dict[str, float]:
+    """The quality measures of every sample the runs wrote, by this tree's code."""
+    sys.path.insert(0, str(ROOT))
+    import numpy as np
+
+    from scenemotion.body.base import posed_body
+    from scenemotion.config import DEFAULT_POPULATE
+    from scenemotion.evaluation.motion_table import corpus_gaussian, frame_features, resample_frames
+    from scenemotion.evaluation.stats import RunningGaussian, fd_between
+    from scenemotion.geometry.preprocess import preprocess_scene
+    from scenemotion.metrics import apd
+    from scenemotion.metrics.gait import leg_length_m, motion_gait_stats, steady_walking, summarize_gait
+    from scenemotion.pipeline import load_pipeline_models
+
+    body = load_pipeline_models(DEFAULT_POPULATE).body
+    names, rest = body.joint_names, body.rest_joints.numpy()
+    scenes = {r["name"]: preprocess_scene(r["mesh"], DEFAULT_POPULATE.preprocess, cache_root=str(ROOT / ".cache"))
+              for r in rooms}
+    sums = {k: 0.0 for k in ("nc", "deep", "floating", "contact")}
+    frames, moves, skates, apds, gauss = 0, [], [], [], RunningGaussian()
+    for run in runs:
+        pre = scenes[run["room"]]
+        floor_z = float(pre.floor.floor_z)
+        joints_of_run = []
+        for npz in sorted(Path(run["folder"]).glob(f"*_seed{run['repeat']}/sample_*/motion.npz")):
+            m = np.load(npz)
+            _, v = posed_body(body, m["pose"], m["global_orient"], m["transl"])
+            d = pre.sdf.query(v.reshape(-1, 3)).reshape(v.shape[:2])
+            n = len(v)
+            frames += n
+            sums["nc"] += float((d >= 0).mean()) * n
+            sums["deep"] += float((d <= -0.05).any(1).sum())
+            sums["floating"] += float((np.abs(d).min(1) > 0.03).sum())
+            sums["contact"] += float((d < 0.02).any(1).sum())
+            moves.append(float(np.linalg.norm(np.diff(v, axis=0), axis=-1).max()))
+            labels = steady_walking(m["joints"], m["frame_actions"], names, 30.0, floor_z, float(rest[0, 2]))
+            gait = summarize_gait(motion_gait_stats(m["joints"], labels, names, 30.0, floor_z, leg_length_m(names, rest)))
+            if np.isfinite(gait["mid_stance_speed_mps"]):
+                skates.append(float(gait["mid_stance_speed_mps"]))
+            joints_of_run.append(resample_frames(m["joints"], 60))
+            gauss.add(frame_features(m["pose"], m["global_orient"], m["transl"], floor_z, 30.0))
+        if len(joints_of_run) >= 2:
+            apds.append(apd(np.stack(joints_of_run).reshape(len(joints_of_run), 60, -1)))
+    out = {"frames": frames, "non_collision": sums["nc"] / frames, "deep": sums["deep"] / frames,
+           "floating": sums["floating"] / frames, "contact_2cm": sums["contact"] / frames,
+           "mid_stance_mps": float(np.median(skates)) if skates else float("nan"),
+           "max_move_m": max(moves), "median_max_move_m": float(np.median(moves)),
+           "apd": float(np.mean(apds)) if apds else float("nan")}
+    if corpus:
+        from scenemotion.io.corpus import load_corpus
+
+        out["fd"] = fd_between(gauss, corpus_gaussian(load_corpus(corpus), {}, 30.0))
+    return out
+
+
+def summary(result: dict) -> dict:
+    runs = result["runs"]
+    repeats = sorted({r["repeat"] for r in runs})
+    fps = [sum(r["frames"] for r in runs if r["repeat"] == k) / sum(r["seconds"] for r in runs if r["repeat"] == k)
+           for k in repeats]
+    total = sum(r["seconds"] for r in runs)
+    stages = {s: sum(r["stages"].get(s, 0.0) for r in runs) for s in (*STAGES, "export")}
+    return {"fps": statistics.median(fps), "fps_range": (min(fps), max(fps)), "seconds": total,
+            "frames": sum(r["frames"] for r in runs), "stages": stages, "failed": sum(r["failed"] for r in runs),
+            "peak_rss_gb": result["peak_rss_gb"]}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--scene", default=str(ROOT / "data" / "scenes" / "apartment_0.ply"))
-    ap.add_argument("--actions", default="sit,lie,stand")
+    ap.add_argument("--baseline", default="eaee205", help="git ref of the code to compare with ('' to skip)")
+    ap.add_argument("--unseen", type=int, default=3, help="make-room rooms never used in training (seeds 100…)")
+    ap.add_argument("--samples", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--cache", default=str(ROOT / ".cache"))
-    ap.add_argument("--out", default=None, help="output folder (default: a temporary one)")
+    ap.add_argument("--corpus", default=None, help="a corpus folder: FD of the frames against its frames")
+    ap.add_argument("--keep", default=None, help="keep every output here (default: a temporary folder)")
+    ap.add_argument("--config", default=None, help='settings of this tree\'s run as JSON, e.g. \'{"optim": {"iterations": 80}}\'')
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    for hidden in ("--tree", "--rooms-json", "--out", "--result", "--cache", "--config-json"):
+        ap.add_argument(hidden, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    actions = [a for a in args.actions.split(",") if a]
+    if args.worker:
+        return worker(args)
 
-    t0 = time.perf_counter()
-    models = load_pipeline_models(DEFAULT_POPULATE)
-    load_s = time.perf_counter() - t0
-    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="populate_bench_"))
-    populate(args.scene, actions, 1, 1000, DEFAULT_POPULATE, out=out / "warmup", cache_root=args.cache, models=models)
-
-    rows: dict[str, list[float]] = {s: [] for s in (*STAGES, "export", "total")}
-    frames = []
-    for r in range(args.repeat):
-        t = time.perf_counter()
-        res = populate(args.scene, actions, 1, r, DEFAULT_POPULATE, out=out / f"run{r}", cache_root=args.cache,
-                       models=models)
-        total = time.perf_counter() - t
-        sample = res.samples[0]
-        for s in STAGES:
-            rows[s].append(sample.timings_s.get(s, 0.0))
-        rows["export"].append(res.report["timings_s"].get("export", 0.0))
-        rows["total"].append(total)
-        frames.append(sample.metrics["frames"])
-
-    peak_gb = peak_rss_mb() / 1024
-    print(f"populate {Path(args.scene).name} --actions {args.actions} --samples 1, {args.repeat} seeds, "
-          f"{args.threads} torch thread(s); models loaded once in {load_s:.2f} s; "
-          f"frames per run {min(frames)}–{max(frames)}")
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="populate_bench_"))
+    work.mkdir(parents=True, exist_ok=True)
+    rooms = make_rooms(args.unseen, work / "rooms")
+    rooms_json = work / "rooms.json"
+    rooms_json.write_text(json.dumps(rooms))
+    codes = {}
+    try:
+        if args.baseline:
+            codes[f"baseline {args.baseline}"] = run_code("baseline", baseline_tree(args.baseline, work), args,
+                                                          rooms_json, work)
+        codes["this tree"] = run_code("current", ROOT, args, rooms_json, work)
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "prune"], check=False)
+    sums = {k: summary(v) for k, v in codes.items()}
+    quals = {k: quality(v["runs"], rooms, args.corpus) for k, v in codes.items()}
+    labels = list(codes)
+    print(f"populate of {len(rooms)} rooms ({', '.join(r['name'] for r in rooms)}) × {args.repeat} seeds × "
+          f"{args.samples} samples, default outputs, {args.threads} torch thread(s), preprocessing cached")
     print()
-    print("| stage | median s | min–max s | share of total |")
-    print("|---|---|---|---|")
-    med_total = statistics.median(rows["total"])
-    for name, vals in rows.items():
-        med = statistics.median(vals)
-        share = "" if name == "total" else f"{100 * med / med_total:.0f} %"
-        print(f"| {name} | {med:.2f} | {min(vals):.2f}–{max(vals):.2f} | {share} |")
-    print()
-    print(f"peak RSS {peak_gb:.2f} GB (whole process: models, scene, {args.repeat + 1} runs)")
+    print("| measure | " + " | ".join(labels) + (" | ratio |" if len(labels) == 2 else " |"))
+    print("|---|" + "---|" * (len(labels) + (1 if len(labels) == 2 else 0)))
+
+    def row(name: str, values: list[float], fmt: str, ratio: bool = False) -> None:
+        cells = [fmt.format(v) if v is not None else "–" for v in values]
+        extra = f" {values[1] / values[0]:.2f}× |" if ratio and len(values) == 2 and values[0] else (" |" if len(values) == 2 else "")
+        print(f"| {name} | " + " | ".join(cells) + " |" + extra)
+
+    row("frames / s, end to end (median of seeds)", [sums[k]["fps"] for k in labels], "{:.1f}", True)
+    row("frames", [sums[k]["frames"] for k in labels], "{:d}")
+    row("failed samples", [sums[k]["failed"] for k in labels], "{:d}")
+    for s in (*STAGES, "export"):
+        row(f"{s} s (all runs)", [sums[k]["stages"][s] for k in labels], "{:.1f}", True)
+    row("wall s (all runs)", [sums[k]["seconds"] for k in labels], "{:.1f}", True)
+    row("peak RSS GB (worker)", [sums[k]["peak_rss_gb"] for k in labels], "{:.2f}")
+    row("non-collision %", [100 * quals[k]["non_collision"] for k in labels], "{:.2f}")
+    row("frames ≥ 5 cm deep %", [100 * quals[k]["deep"] for k in labels], "{:.2f}")
+    row("floating frames %", [100 * quals[k]["floating"] for k in labels], "{:.2f}")
+    row("contact within 2 cm %", [100 * quals[k]["contact_2cm"] for k in labels], "{:.2f}")
+    row("mid-stance ankle speed m/s (median)", [quals[k]["mid_stance_mps"] for k in labels], "{:.3f}")
+    row("largest vertex move m (max / median of samples)", [quals[k]["max_move_m"] for k in labels], "{:.3f}")
+    row("... median over samples", [quals[k]["median_max_move_m"] for k in labels], "{:.3f}")
+    row("APD", [quals[k]["apd"] for k in labels], "{:.2f}")
+    if args.corpus:
+        row("FD vs the corpus", [quals[k]["fd"] for k in labels], "{:.3f}")
+    print(f"\noutputs in {work}")
 
 
 if __name__ == "__main__":

@@ -371,7 +371,7 @@ class MotionOptimConfig(_Config):
     trajectory and pose, and the anchors (pinned by default, else the w_anchor term).
     """
 
-    iterations: int = 100  #: paper: 100
+    iterations: int = 80  #: paper: 100; 80 with the active vertices and the settling (docs/performance.md, "Throughput")
     lr: float = 1e-2  #: paper: 1e-2
     w_foot_contact: float = 100.0  #: m² gap of stance soles; 1 left stance feet up to 6 cm off the floor
     w_foot_skate: float = 1.0
@@ -386,6 +386,9 @@ class MotionOptimConfig(_Config):
     stance_height_m: float = 0.05  #: ... and at most this far above the floor
     penetration_vertex_stride: int = 4  #: every n-th body vertex (plus the soles) enters the penetration term
     penetration_contact_tolerance_m: float = 0.02  #: buttocks and back may sink this far into seats and beds
+    scene_vertices_per_frame: int = 96  #: the scene terms read this many vertices per frame, those nearest a surface (0: all)
+    active_refresh_steps: int = 10  #: ... chosen anew every this many Adam steps
+    settle_margin_m: float = 0.01  #: after optimising, a floating body comes down to this gap (`settle_onto_support`; 0: off)
     residual_sigma_frames: float = 2.0  #: residuals are smoothed in time by a Gaussian of this sigma (0: per frame)
     pin_anchors: bool = True  #: anchor frames keep their input exactly (else only the w_anchor term holds them)
     plant: FootPlantConfig = FootPlantConfig()  #: planted feet before and after the Adam steps
@@ -393,9 +396,11 @@ class MotionOptimConfig(_Config):
     def __post_init__(self) -> None:
         if (self.iterations < 0 or not self.lr > 0 or self.penetration_vertex_stride < 1
                 or self.penetration_contact_tolerance_m < 0 or self.stance_speed_mps < 0
-                or self.residual_sigma_frames < 0):
+                or self.residual_sigma_frames < 0 or self.scene_vertices_per_frame < 0 or self.active_refresh_steps < 1
+                or self.settle_margin_m < 0):
             raise ConfigError("MotionOptimConfig: iterations >= 0, lr > 0, penetration_vertex_stride >= 1, "
-                              "penetration_contact_tolerance_m, stance_speed_mps, residual_sigma_frames >= 0")
+                              "penetration_contact_tolerance_m, stance_speed_mps, residual_sigma_frames, "
+                              "scene_vertices_per_frame, settle_margin_m >= 0, active_refresh_steps >= 1")
 
 
 DEFAULT_MOTION_OPTIM = MotionOptimConfig()

@@ -214,7 +214,7 @@ def test_bad_input_is_reported_as_failed_with_the_error(config, models, tmp_path
 @pytest.fixture(scope="module")
 def shipped(tmp_path_factory):
     out = tmp_path_factory.mktemp("populate_shipped")
-    return populate(ROOM, ACTIONS, 1, 0, DEFAULT_POPULATE.replace(glb=False, preview=False), out=out,
+    return populate(ROOM, ACTIONS, 2, 0, DEFAULT_POPULATE.replace(glb=False, preview=False), out=out,
                     cache_root=str(tmp_path_factory.mktemp("populate_shipped_cache")))
 
 
@@ -225,14 +225,20 @@ def test_no_joint_jumps_more_than_20_cm_between_frames(shipped) -> None:
 
 
 def test_optimisation_lowers_penetration_and_foot_skating(shipped) -> None:
-    m = shipped.samples[0].metrics
-    before = m["before_optimisation"]
-    assert m["penetration_mean_m"] < before["penetration_mean_m"]
-    # the planted gait's own stance phases (gait events, not a speed threshold): the mid-stance ankle is still
-    assert m["stance_skate_mps"] is not None and m["stance_skate_mps"] <= 0.05
-    if before["stance_skate_mps"] is not None:
-        assert m["stance_skate_mps"] < before["stance_skate_mps"]
-    assert m["non_collision"] >= before["non_collision"]
+    walked = 0
+    for sample in shipped.samples:
+        m = sample.metrics
+        before = m["before_optimisation"]
+        assert m["penetration_mean_m"] < before["penetration_mean_m"]
+        assert m["non_collision"] >= before["non_collision"]
+        if m["stance_skate_mps"] is None:  # no steady walking long enough to measure a gait (a short walk)
+            continue
+        walked += 1
+        # the planted gait's own stance phases (gait events, not a speed threshold): the mid-stance ankle is still
+        assert m["stance_skate_mps"] <= 0.05
+        if before["stance_skate_mps"] is not None:
+            assert m["stance_skate_mps"] < before["stance_skate_mps"]
+    assert walked >= 1, "no sample of the demo walks steadily enough to measure its stance"
 
 
 def test_pieces_join_without_visible_seams(shipped) -> None:

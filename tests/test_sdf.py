@@ -88,6 +88,20 @@ def test_torch_lookup_equals_numpy_and_its_autograd_gradient_equals_the_numpy_gr
     assert np.allclose(p.grad.numpy(), grad, atol=1e-5)
 
 
+def test_value_lookup_equals_the_corner_sum_of_the_gradient_lookup_inside_and_outside_the_grid(box_sdf):
+    # query() runs scipy's trilinear loop, query_with_gradient() the explicit eight-corner sum: one interpolant
+    grid, center, _ = box_sdf
+    rng = np.random.default_rng(2)
+    pts = center + rng.uniform(-1.5, 1.5, size=(4000, 3))
+    pts[:8] = grid.spec.origin + grid.spec.voxel_m * (np.array(grid.spec.shape) - 1) * rng.integers(0, 2, (8, 3))
+    outside = ~((pts >= grid.spec.origin) & (pts <= grid.spec.origin + grid.spec.voxel_m
+                                              * (np.array(grid.spec.shape) - 1))).all(1)
+    assert 100 < outside.sum() < len(pts) - 100
+    values, _ = grid.query_with_gradient(pts)
+    assert np.abs(grid.query(pts) - values).max() < 1e-9
+    assert grid.query(pts.reshape(40, 100, 3)).shape == (40, 100)
+
+
 def _furniture_probes(furniture_json):
     """Points inside seats/beds (10 cm below their top surface, at their centre) and in free air."""
     layout = json.loads(furniture_json.read_text())

@@ -72,7 +72,10 @@ def resting_distance(vertices: Tensor, sdf: Tensor, arms: Tensor | None) -> Tens
         return sdf
     rest = torch.ones(vertices.shape[1], dtype=torch.bool, device=vertices.device)
     rest[arms] = False
-    on_body = torch.cdist(vertices[:, arms], vertices[:, rest]).amin(-1)
+    arm, others = vertices[:, arms], vertices[:, rest]
+    with torch.no_grad():  # the nearest body vertex of each arm vertex; the distance to it carries the gradient
+        nearest = torch.cdist(arm, others).argmin(-1)
+    on_body = (arm - torch.gather(others, 1, nearest[..., None].expand(-1, -1, 3))).norm(dim=-1)
     out = sdf.clone()
     out[:, arms] = torch.minimum(sdf[:, arms], on_body)
     return out

@@ -47,6 +47,13 @@ class SceneContext:
         return TorchSDF(self.scene.sdf)
 
     @cached_property
+    def sdf_lookup(self):  # noqa: ANN201 - GridSampleSDF, imported lazily
+        """The differentiable SDF lookup the optimisers call: TorchSDF's values and gradients, one `grid_sample`."""
+        from scenemotion.geometry.sdf_torch import GridSampleSDF
+
+        return GridSampleSDF(self.torch_sdf)
+
+    @cached_property
     def no_floor(self) -> np.ndarray:
         """(nx, ny) bool: columns with no floor below (outside the room, inside walls)."""
         return ~np.isfinite(self.scene.floor.ground_z)

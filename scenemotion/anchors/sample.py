@@ -194,7 +194,7 @@ def sample_anchors(scene: PreprocessedScene, actions: Sequence[str], n_samples: 
         support = torch.zeros(B, body.num_vertices, dtype=torch.bool)
         for b, a in enumerate(flat):
             support[b, torch.as_tensor(resting_vertices(body, a))] = True
-        res = optimize_anchors(body, ctx.torch_sdf, pose, orient, transl_t, mask, config, support, body_arms(body))
+        res = optimize_anchors(body, ctx.sdf_lookup, pose, orient, transl_t, mask, config, support, body_arms(body))
         pose, orient, transl_t = res.pose, res.global_orient, res.transl
         opt_meta = {"loss_before": res.loss_before, "loss_after": res.loss_after}
     timings["optimize_s"] = time.perf_counter() - t3

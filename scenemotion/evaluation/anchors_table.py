@@ -126,7 +126,7 @@ def anchor_table_room(room: LoadedRoom, settings: EvalSettings) -> dict[str, Any
         place_seed = derive_seed("table1/place", settings.seed, room.spec.room_id, action)
         for name, use_s, use_r in VARIANTS:
             initial = place_variant(ctx, models, x, z, templates, cands, action, use_s, use_r, config, place_seed)
-            optimised = optimize_anchors(body, ctx.torch_sdf, *initial, mask, config)
+            optimised = optimize_anchors(body, ctx.sdf_lookup, *initial, mask, config)
             for opt, (p, o, t) in ((False, initial), (True, (optimised.pose, optimised.global_orient,
                                                             optimised.transl))):
                 _measure(cells[cell_key(name, opt)], room, settings, action, p, o, t)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import igl
 import numpy as np
 import open3d as o3d
+from scipy import ndimage
 
 #: query points per open3d call: bounds peak memory on large grids (~60 MB a chunk)
 _QUERY_CHUNK = 1 << 20
@@ -167,6 +168,12 @@ def trilinear(values: np.ndarray, origin: np.ndarray, voxel_m: float, points: np
     u = (flat - origin) / voxel_m
     u_clamped = np.clip(u, 0.0, shape - 1)
     outside = (u - u_clamped) * voxel_m
+    if not with_gradient:  # scipy's C loop: the same trilinear weights in float64, ~20x the numpy corner loop
+        out = ndimage.map_coordinates(values, u_clamped.T, order=1, output=np.float64, prefilter=False)
+        off = np.flatnonzero(outside.any(axis=1))
+        if len(off):
+            out[off] += np.where(out[off] < 0, -1.0, 1.0) * np.linalg.norm(outside[off], axis=1)
+        return out.reshape(pts.shape[:-1]), None
     i0 = np.minimum(np.floor(u_clamped).astype(np.int64), shape - 2)
     f = u_clamped - i0
     out = np.zeros(len(flat))

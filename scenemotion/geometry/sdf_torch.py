@@ -9,6 +9,8 @@ Kept apart from `sdf.py` so that preprocessing never pays for importing torch.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
+from torch import Tensor
 
 from scenemotion.geometry.sdf import SDFGrid
 
@@ -44,3 +46,31 @@ class TorchSDF:
         away = torch.where(out_sq > 0, torch.sqrt(out_sq.clamp(min=1e-20)), torch.zeros_like(out_sq))
         out = out + torch.where(out.detach() < 0, -away, away)
         return out.reshape(points.shape[:-1])
+
+
+class GridSampleSDF:
+    """A `TorchSDF`'s lookup through one `grid_sample` call: the same values and gradients (trilinear
+    inside the grid; outside, the clamped value continued by the distance to the grid box with its sign),
+    several times faster forward and backward on CPU than TorchSDF's eight gathers; call it on points `(..., 3)`
+    for SDF values `(...)`."""
+
+    def __init__(self, sdf: TorchSDF) -> None:
+        # grid_sample indexes (x, y, z) = (W, H, D): store the volume as (1, 1, nz, ny, nx)
+        self.volume = sdf.values.permute(2, 1, 0).contiguous()[None, None]
+        hi = (sdf.shape - 1).to(sdf.values.dtype)
+        self.half_extent = hi * sdf.voxel_m / 2  # (3,) metres from the grid centre to its faces
+        self.inv_half_extent = 1.0 / self.half_extent
+        self.centre = sdf.origin + self.half_extent
+
+    def __call__(self, points: Tensor) -> Tensor:
+        flat = points.reshape(-1, 3).to(self.volume.dtype)
+        g = (flat - self.centre) * self.inv_half_extent  # [-1, 1] inside the grid
+        g_inside = g.clamp(-1.0, 1.0)
+        value = F.grid_sample(self.volume, g_inside.reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="border",
+                              align_corners=True).reshape(-1)
+        if bool((g_inside != g).any()):  # some point off the grid: add its distance to the grid box
+            outside_sq = ((g - g_inside) * self.half_extent).square().sum(-1)
+            # sqrt has an infinite derivative at 0: only where the point is outside
+            away = torch.where(outside_sq > 0, torch.sqrt(outside_sq.clamp(min=1e-20)), torch.zeros_like(value))
+            value = value + torch.where(value.detach() < 0, -away, away)  # the border's sign continues
+        return value.reshape(points.shape[:-1])

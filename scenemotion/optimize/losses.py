@@ -2,7 +2,8 @@
 
 Pure functions of tensors, used by `scenemotion.optimize.motion`: feet on the ground and not sliding
 while in stance, scene penetration, smoothness, fidelity to the synthesized motion and to the anchors;
-plus the two lookups they read, the ground height under a point and a fast differentiable SDF.
+plus the ground height under a point they read (the fast differentiable SDF, `GridSampleSDF`, lives in
+`geometry.sdf_torch` and is re-exported here).
 Every term returns one unweighted value per sequence, `(B,)`, for inputs batched as `(B, T, ...)`;
 a term with nothing to measure (no stance foot, fewer than 3 frames, no anchor) is 0.
 """
@@ -13,11 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 from scenemotion.geometry.floor import FloorMaps
-from scenemotion.geometry.sdf_torch import TorchSDF
+from scenemotion.geometry.sdf_torch import GridSampleSDF, TorchSDF  # noqa: F401 - GridSampleSDF: re-exported
 
 
 @dataclass(frozen=True)
@@ -65,34 +65,6 @@ def as_ground(ground: "GroundHeight | FloorMaps | float") -> GroundHeight:
     if isinstance(ground, FloorMaps):
         return GroundHeight.from_floor(ground)
     return GroundHeight.flat(float(ground))
-
-
-class GridSampleSDF:
-    """A `TorchSDF`'s lookup through one `grid_sample` call: the same values and gradients (trilinear
-    inside the grid; outside, the clamped value continued by the distance to the grid box with its sign),
-    several times faster forward and backward on CPU than TorchSDF's eight gathers; call it on points `(..., 3)`
-    for SDF values `(...)`."""
-
-    def __init__(self, sdf: TorchSDF) -> None:
-        # grid_sample indexes (x, y, z) = (W, H, D): store the volume as (1, 1, nz, ny, nx)
-        self.volume = sdf.values.permute(2, 1, 0).contiguous()[None, None]
-        hi = (sdf.shape - 1).to(sdf.values.dtype)
-        self.half_extent = hi * sdf.voxel_m / 2  # (3,) metres from the grid centre to its faces
-        self.inv_half_extent = 1.0 / self.half_extent
-        self.centre = sdf.origin + self.half_extent
-
-    def __call__(self, points: Tensor) -> Tensor:
-        flat = points.reshape(-1, 3).to(self.volume.dtype)
-        g = (flat - self.centre) * self.inv_half_extent  # [-1, 1] inside the grid
-        g_inside = g.clamp(-1.0, 1.0)
-        value = F.grid_sample(self.volume, g_inside.reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="border",
-                              align_corners=True).reshape(-1)
-        if bool((g_inside != g).any()):  # some point off the grid: add its distance to the grid box
-            outside_sq = ((g - g_inside) * self.half_extent).square().sum(-1)
-            # sqrt has an infinite derivative at 0: only where the point is outside
-            away = torch.where(outside_sq > 0, torch.sqrt(outside_sq.clamp(min=1e-20)), torch.zeros_like(value))
-            value = value + torch.where(value.detach() < 0, -away, away)  # the border's sign continues
-        return value.reshape(points.shape[:-1])
 
 
 # ---- feet -------------------------------------------------------------------------------------

@@ -137,6 +137,7 @@ class MotionObjective:
         self.left = _positions_in(self.vertex_ids, body.parts["left_foot"])
         self.right = _positions_in(self.vertex_ids, body.parts["right_foot"])
         self.tolerance = penetration_tolerances(body, self.vertex_ids, config.penetration_contact_tolerance_m)
+        self.active: Tensor | None = None  # (B, T, M) positions in vertex_ids the scene terms read; None: all
         with torch.no_grad():
             centroid, lowest, _, joints0 = self._pose(pose0, orient0, transl0)
             self.acc0 = losses.joint_acceleration(joints0) if joints0.shape[1] >= 3 else None
@@ -153,15 +154,39 @@ class MotionObjective:
         centroid, lowest = losses.foot_points(verts, self.left, self.right)
         return centroid, lowest, verts, out.joints.reshape(b, t, -1, 3)
 
-    def terms(self, pose: Tensor, orient: Tensor, transl: Tensor) -> dict[str, Tensor]:
-        """Each unweighted term of `TERMS`, `(B,)`."""
+    def select_active(self, verts: Tensor) -> None:
+        """Per frame, the `config.scene_vertices_per_frame` vertices of the subset `verts (B, T, K, 3)` nearest
+        to a surface (those past their penetration tolerance first): the only ones the scene terms can see.
+
+        A vertex far from every surface adds nothing to penetration (its depth is 0) nor to support (its
+        soft-minimum weight is exp(-gap / 2 mm)); reading the SDF at the nearest few per frame instead of all K
+        is most of the optimiser's saving (docs/performance.md). Refreshed every `active_refresh_steps`."""
+        m = self.config.scene_vertices_per_frame
+        if m <= 0 or m >= verts.shape[2]:
+            self.active = None
+            return
+        with torch.no_grad():
+            v = verts.detach()
+            gap = torch.minimum(self.sdf(v) + self.tolerance, v[..., 2] - self.ground(v[..., :2]))
+            self.active = torch.topk(gap, m, dim=-1, largest=False, sorted=False).indices
+
+    def terms(self, pose: Tensor, orient: Tensor, transl: Tensor, refresh: bool = False,
+              full: bool = False) -> dict[str, Tensor]:
+        """Each unweighted term of `TERMS`, `(B,)`. The scene terms read the active vertices of each frame
+        (`select_active`, chosen anew on this iterate with `refresh`), or all of the subset with `full`."""
         centroid, lowest, verts, joints = self._pose(pose, orient, transl)
+        if refresh:
+            self.select_active(verts)
         ground_z = self.ground(centroid[..., :2])
-        sdf, height = self.sdf(verts), verts[..., 2] - self.ground(verts[..., :2])
+        scene_verts, tolerance = verts, self.tolerance
+        if self.active is not None and not full:
+            scene_verts = torch.gather(verts, 2, self.active[..., None].expand(-1, -1, -1, 3))
+            tolerance = self.tolerance[self.active]
+        sdf, height = self.sdf(scene_verts), scene_verts[..., 2] - self.ground(scene_verts[..., :2])
         return {
             "foot_contact": losses.foot_contact_loss(lowest, ground_z, self.stance),
             "foot_skate": losses.foot_skate_loss(centroid, self.stance, self.fps),
-            "penetration": losses.penetration_loss(sdf, height, self.tolerance),
+            "penetration": losses.penetration_loss(sdf, height, tolerance),
             "support": losses.support_loss(sdf, height, self.config.support_margin_m),
             "smooth": losses.smoothness_loss(joints, transl, pose, self.acc0),
             "fidelity": losses.trajectory_fidelity_loss(transl, self.transl0, orient, self.orient0),
@@ -173,7 +198,8 @@ class MotionObjective:
         """`(B,)` weighted sum of the terms per sequence (summed over sequences, each is optimised as if alone)."""
         c = self.config
         weights = {"foot_contact": c.w_foot_contact, "foot_skate": c.w_foot_skate, "penetration": c.w_penetration,
-                   "support": c.w_support, "smooth": c.w_smooth, "fidelity": c.w_fidelity, "pose_fidelity": c.w_pose_fidelity,
+                   "support": c.w_support, "smooth": c.w_smooth, "fidelity": c.w_fidelity,
+                   "pose_fidelity": c.w_pose_fidelity,
                    "anchor": c.w_anchor}
         return sum(weights[k] * terms[k] for k in TERMS)
 
@@ -254,16 +280,15 @@ def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, g
     objective = MotionObjective(body, sdf, ground, pose0, orient0, transl0, mask, config, fps, stance_t)
     residual = ResidualMotion(pose0, orient0, transl0, mask, config)
     optimiser = torch.optim.Adam(residual.params, lr=config.lr)
-    before: dict[str, float] = {}
+    with torch.no_grad():
+        before = objective.summary(objective.terms(*residual.motion(), full=True))
     best = torch.full((len(pose0),), float("inf"), dtype=pose0.dtype)
     best_params = [x.detach().clone() for x in residual.params]
     for step in range(config.iterations + 1):  # the last pass only scores the last step
         optimiser.zero_grad(set_to_none=True)
         with torch.set_grad_enabled(step < config.iterations):
-            terms = objective.terms(*residual.motion())
+            terms = objective.terms(*residual.motion(), refresh=step % config.active_refresh_steps == 0)
             total = objective.total(terms)  # (B,)
-        if step == 0:
-            before = objective.summary(terms)
         better = total.detach() < best  # per sequence: keep the parameters that gave its lowest loss so far
         if bool(better.any()):
             best = torch.where(better, total.detach(), best)
@@ -275,7 +300,7 @@ def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, g
     with torch.no_grad():
         p, o, t = residual.motion(best_params)
         p, o = orthonormal_6d(p), orthonormal_6d(o)
-        after = objective.summary(objective.terms(p, o, t))
+        after = objective.summary(objective.terms(p, o, t, full=True))
     squeeze = (lambda x: x[0]) if single else (lambda x: x)  # noqa: E731
     return MotionOptimResult(pose=squeeze(p), global_orient=squeeze(o), transl=squeeze(t),
                              stance=squeeze(objective.stance), losses_before=before, losses_after=after,
@@ -321,7 +346,41 @@ def optimize_sequence(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any,
                            targets=dataclasses.replace(planted.targets, bob=np.zeros_like(planted.targets.bob)),
                            anchor_frames=anchor_frames)
         p, o, t = again.pose, again.global_orient, again.transl
+    if config.settle_margin_m > 0:
+        t = settle_onto_support(body, lookup, ground, p, o, t, anchor_frames, config.settle_margin_m)
     return FinalMotion(t, o, p, dict(res.losses_before), dict(res.losses_after))
+
+
+#: frames either side of a frame that `settle_onto_support` smooths its drops over
+SETTLE_HALF_WINDOW = 3
+
+
+@torch.no_grad()
+def settle_onto_support(body: BodyModel, sdf: Any, ground: Ground, pose: np.ndarray, global_orient: np.ndarray,
+                        transl: np.ndarray, anchor_frames: Any, margin_m: float) -> np.ndarray:
+    """`transl (T, 3)` lowered where the body floats: a frame whose nearest vertex (all vertices) is more than
+    `margin_m` from every surface (the SDF, the floor as a half-space) comes down by that gap less `margin_m`.
+
+    Safe by construction: each vertex moves by less than its distance to the nearest surface, so none can
+    enter the scene. The drops are the allowances smoothed in time (a Gaussian over ±`SETTLE_HALF_WINDOW`
+    frames), capped by each frame's own allowance, and zero at the anchor frames (kept exactly). Cheap: one
+    forward pass without gradients."""
+    t = len(transl)
+    verts = body(torch.as_tensor(pose, dtype=body.dtype), torch.as_tensor(global_orient, dtype=body.dtype),
+                 torch.as_tensor(transl, dtype=body.dtype)).vertices  # (T, V, 3)
+    height = verts[..., 2] - as_ground(ground)(verts[..., :2])
+    gap = torch.minimum(sdf(verts), height).amin(1).double().numpy()
+    drop = np.clip(gap - margin_m, 0.0, None)
+    frames = np.asarray(anchor_frames, dtype=np.int64).reshape(-1)
+    drop[frames[(frames >= 0) & (frames < t)]] = 0.0
+    if not drop.any():
+        return transl
+    r = SETTLE_HALF_WINDOW
+    taps = np.exp(-0.5 * (np.arange(-r, r + 1) / (r / 2)) ** 2)
+    smooth = np.convolve(np.pad(drop, r, mode="edge"), taps / taps.sum(), mode="valid")
+    out = np.array(transl, dtype=np.float32, copy=True)
+    out[:, 2] -= np.minimum(smooth, drop).astype(np.float32)
+    return out
 
 
 # ---- metrics ----------------------------------------------------------------------------------

@@ -39,12 +39,14 @@ def sdf_of_vertices(scene: PreprocessedScene, vertices: np.ndarray, stride: int 
     return scene.sdf.query(v.reshape(-1, 3)).reshape(v.shape[:2])
 
 
-def frame_measures(scene: PreprocessedScene, vertices: np.ndarray) -> dict[str, np.ndarray]:
+def frame_measures(scene: PreprocessedScene, vertices: np.ndarray, sdf: np.ndarray | None = None,
+                   regions: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per frame of a motion (vertices (T, V, 3)): `non_collision` (share of vertices in the room's free
     space), `penetration_m` (deepest vertex inside furniture, walls or the outside), `outside_room` (a vertex
-    behind a wall, under the floor or beyond the scanned area) — the frame table's quality columns."""
-    sdf = sdf_of_vertices(scene, vertices)
-    regions = scene.sdf.region_at(vertices)
+    behind a wall, under the floor or beyond the scanned area) — the frame table's quality columns.
+    `sdf`, `regions` (T, V): the vertices' SDF and regions when the caller has them already."""
+    sdf = sdf_of_vertices(scene, vertices) if sdf is None else sdf
+    regions = scene.sdf.region_at(vertices) if regions is None else regions
     return {"non_collision": non_collision_per_frame(sdf).astype(np.float32),
             "penetration_m": np.clip(-sdf, 0, None).max(axis=1).astype(np.float32),
             "outside_room": outside_room_per_frame(regions, sdf).astype(bool)}
@@ -52,7 +54,8 @@ def frame_measures(scene: PreprocessedScene, vertices: np.ndarray) -> dict[str, 
 
 def motion_quality(scene: PreprocessedScene, body: BodyModel, transl: np.ndarray, global_orient: np.ndarray,
                    pose: np.ndarray, vertices: np.ndarray, anchor_frames: np.ndarray, anchor_transl: np.ndarray,
-                   fps: float, stance: np.ndarray | None = None) -> dict[str, Any]:
+                   fps: float, stance: np.ndarray | None = None, sdf: np.ndarray | None = None,
+                   regions: np.ndarray | None = None) -> dict[str, Any]:
     """Non-collision and contact (docs/design.md, "Metrics") against the room's free space, penetration depth,
     the share of frames reaching outside the room (`outside_room`) or 5 cm deep into the scene
     (`deep_penetration`), foot skating, the largest pelvis jump between frames, and how far the pelvis is
@@ -60,8 +63,10 @@ def motion_quality(scene: PreprocessedScene, body: BodyModel, transl: np.ndarray
 
     `foot_skate_mps`: mean sliding speed of the stance feet (`stance (T, 2)`, by default detected on this
     motion; pass the stance of the motion before optimisation to compare the same feet before and after);
-    `foot_slide_low_mps`: speed of any foot within 5 cm of the floor (height-only, counts low swings too)."""
-    sdf = sdf_of_vertices(scene, vertices)
+    `foot_slide_low_mps`: speed of any foot within 5 cm of the floor (height-only, counts low swings too).
+    `sdf`, `regions` (T, V): the vertices' SDF and regions when the caller has them already."""
+    sdf = sdf_of_vertices(scene, vertices) if sdf is None else sdf
+    regions = scene.sdf.region_at(vertices) if regions is None else regions
     anchor_err = np.linalg.norm(transl[anchor_frames] - anchor_transl, axis=1) if len(anchor_frames) else np.zeros(0)
     parts = {k: v.numpy() for k, v in body.parts.items()}
     slide = foot_skating(feet_from_vertices(vertices, parts), fps, floor_z=float(scene.floor.floor_z))
@@ -75,7 +80,7 @@ def motion_quality(scene: PreprocessedScene, body: BodyModel, transl: np.ndarray
         "penetration_mean_m": round(float(np.clip(-sdf, 0, None).mean()), 6),
         "penetration_max_m": round(float(np.clip(-sdf, 0, None).max()), 5),
         "deep_penetration": round(deep_penetration(sdf), 5),
-        "outside_room": round(outside_room(scene.sdf.region_at(vertices), sdf), 5),
+        "outside_room": round(outside_room(regions, sdf), 5),
         "foot_skate_mps": round(float(skate), 5),
         "foot_slide_low_mps": round(float(slide), 5),
         "max_frame_jump_m": round(float(max_frame_jump_m(transl)), 5),
@@ -157,8 +162,9 @@ def finish_sample(pre: PreprocessedScene, k: int, seed: int, anchors: Anchors, p
     t1 = time.perf_counter()
     stance = detect_stance(models.body, pre.floor, completed.pose, completed.global_orient, completed.transl,
                            completed.fps, config.optim).numpy()
+    sdf, regions = sdf_of_vertices(pre, vertices), pre.sdf.region_at(vertices)  # read by both measures below
     metrics = motion_quality(pre, models.body, final.transl, final.global_orient, final.pose, vertices,
-                             completed.anchor_frames, anchors.transl[0], completed.fps, stance)
+                             completed.anchor_frames, anchors.transl[0], completed.fps, stance, sdf, regions)
     if config.optimize and final.losses_before:
         joints0, vertices0 = posed_body(models.body, completed.pose, completed.global_orient, completed.transl)
         before = motion_quality(pre, models.body, completed.transl, completed.global_orient, completed.pose,
@@ -171,7 +177,7 @@ def finish_sample(pre: PreprocessedScene, k: int, seed: int, anchors: Anchors, p
     metrics["gait"] = walking_gait(pre, models.body, joints, completed.frame_actions, completed.fps)
     metrics["stance_skate_mps"] = metrics["gait"]["mid_stance_speed_mps"]
     metrics["anchors"] = anchor_measures(pre, models.body, anchors, vertices, completed.anchor_frames)
-    per_frame = frame_measures(pre, vertices)
+    per_frame = frame_measures(pre, vertices, sdf, regions)
     timings = {**stage_s, "body": round(t1 - t0, 4), "metrics": round(time.perf_counter() - t1, 4)}
     return SampleResult(index=k, seed=seed, anchors=anchors, paths=paths, completed=completed, final=final,
                         joints=joints, vertices=vertices, metrics=metrics, timings_s=timings, frames=per_frame)

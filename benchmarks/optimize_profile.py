@@ -1,0 +1,126 @@
+"""Where one Adam step of the motion optimisation spends its time, on a real completed motion.
+
+    python benchmarks/optimize_profile.py [--scene data/scenes/apartment_0.ply] [--seed 7] [--threads 1]
+
+Populates the scene once without optimisation (`sit,lie,stand`, 1 sample) to get a completed motion, plants
+its feet as `optimize_sequence` does, then times (forward + backward, median of 10 after a warm-up) the full
+step and its parts on that motion: the residual motion, the body's kinematics (one vertex) and skinning (the
+optimiser's vertex subset), the SDF lookup, ground lookup and scene terms on the subset and on the active
+vertices, and the whole step with all of the subset (`scene_vertices_per_frame=0`) for comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import scenemotion.optimize.losses as losses  # noqa: E402
+import scenemotion.optimize.motion as motion  # noqa: E402
+from scenemotion.config import DEFAULT_POPULATE  # noqa: E402
+from scenemotion.geometry.preprocess import preprocess_scene  # noqa: E402
+from scenemotion.geometry.sdf_torch import TorchSDF  # noqa: E402
+from scenemotion.optimize.footplant import plant_feet  # noqa: E402
+from scenemotion.pipeline import load_pipeline_models, populate  # noqa: E402
+
+
+def timed(fn, n: int = 10) -> float:
+    """Median milliseconds of `fn()` over `n` calls after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return 1000 * statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scene", default=str(ROOT / "data" / "scenes" / "apartment_0.ply"))
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    config = DEFAULT_POPULATE.replace(optimize=False, preview=False, glb=False, bvh=False)
+    models = load_pipeline_models(config)
+    body, optim = models.body, DEFAULT_POPULATE.optim
+    with tempfile.TemporaryDirectory() as tmp:
+        res = populate(args.scene, ["sit", "lie", "stand"], 1, args.seed, config, out=tmp,
+                       cache_root=str(ROOT / ".cache"), models=models)
+    done = res.samples[0].completed
+    pre = preprocess_scene(args.scene, config.preprocess, cache_root=str(ROOT / ".cache"))
+    sdf = TorchSDF(pre.sdf)
+    planted = plant_feet(body, pre.floor, done.pose, done.global_orient, done.transl, done.fps, optim.plant,
+                         anchor_frames=done.anchor_frames)
+    p0, o0, t0, _ = motion._inputs(body, planted.pose, planted.global_orient, planted.transl)
+    frames = p0.shape[1]
+    mask = motion.anchor_mask(done.anchor_frames, 1, frames)
+    stance = torch.as_tensor(planted.stance)
+    rows = []
+
+    def step_of(cfg) -> float:
+        objective = motion.MotionObjective(body, sdf, pre.floor, p0, o0, t0, mask, cfg, done.fps, stance)
+        residual = motion.ResidualMotion(p0, o0, t0, mask, cfg)
+        objective.terms(*residual.motion(), refresh=True)
+
+        def step() -> None:
+            for x in residual.params:
+                x.grad = None
+            objective.total(objective.terms(*residual.motion())).sum().backward()
+        return timed(step)
+
+    rows.append(("whole step, active vertices (default)", step_of(optim)))
+    rows.append(("whole step, every vertex of the subset", step_of(dataclasses.replace(optim, scene_vertices_per_frame=0))))
+    objective = motion.MotionObjective(body, sdf, pre.floor, p0, o0, t0, mask, optim, done.fps, stance)
+    residual = motion.ResidualMotion(p0, o0, t0, mask, optim)
+
+    def residual_motion() -> None:
+        p, o, t = residual.motion()
+        (p.sum() + o.sum() + t.sum()).backward()
+    rows.append(("residual motion (smoothing)", timed(residual_motion)))
+    flat = [x.reshape(frames, -1).clone().requires_grad_() for x in (p0, o0, t0)]
+
+    def kinematics() -> None:
+        body(*flat, vertex_ids=objective.vertex_ids[:1]).joints.sum().backward()
+    rows.append(("body kinematics (joints)", timed(kinematics)))
+
+    def skinned() -> None:
+        out = body(*flat, vertex_ids=objective.vertex_ids)
+        (out.vertices.sum() + out.joints.sum()).backward()
+    rows.append((f"body kinematics + skinning of {len(objective.vertex_ids)} vertices", timed(skinned)))
+    with torch.no_grad():
+        verts = body(*flat, vertex_ids=objective.vertex_ids).vertices.reshape(1, frames, -1, 3)
+    objective.select_active(verts)
+    active = torch.gather(verts, 2, objective.active[..., None].expand(-1, -1, -1, 3))
+    for label, v, tol in (("subset", verts, objective.tolerance), ("active", active, objective.tolerance[objective.active])):
+        leaf = v.clone().requires_grad_()
+
+        def scene_terms() -> None:
+            d = objective.sdf(leaf)
+            h = leaf[..., 2] - objective.ground(leaf[..., :2])
+            (optim.w_penetration * losses.penetration_loss(d, h, tol)
+             + optim.w_support * losses.support_loss(d, h, optim.support_margin_m)).sum().backward()
+        rows.append((f"SDF + ground + penetration + support, {label} ({v.shape[2]} per frame)", timed(scene_terms)))
+    print(f"one Adam step on a completed motion of {frames} frames ({Path(args.scene).stem}, seed {args.seed}), "
+          f"{args.threads} torch thread(s); forward + backward, median of 10")
+    print()
+    print("| part | ms |")
+    print("|---|---|")
+    for name, ms in rows:
+        print(f"| {name} | {ms:.1f} |")
+    print(f"\nper frame and step (default): {1000 * rows[0][1] / frames:.0f} µs; "
+          f"{optim.iterations} steps: {rows[0][1] * optim.iterations / 1000:.2f} s")
+
+
+if __name__ == "__main__":
+    main()
