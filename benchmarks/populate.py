@@ -15,7 +15,9 @@ Quality is measured by this tree's code on the motion.npz files both codes wrote
 ruler: non-collision, frames ≥ 5 cm deep, floating frames (no vertex within 3 cm), contact within 2 cm,
 mid-stance ankle speed, largest vertex move per frame, APD (the samples of a run, joints resampled to 60
 frames) and, with `--corpus` (a `scenemotion corpus build` folder), FD of the frame features against its
-frames (Table 3's features).
+frames (Table 3's features). Small numeric differences in the anchors (a faster lookup) change which motions
+the two codes make, so the same measures are also taken on identical inputs: both codes' `optimize_sequence`
+on the completed motions of seed 0 that this tree makes with the optimisation off.
 """
 
 from __future__ import annotations
@@ -72,6 +74,35 @@ def worker(args: argparse.Namespace) -> None:
     Path(args.result).write_text(json.dumps({"runs": runs, "peak_rss_gb": peak_rss_mb() / 1024}))
 
 
+def optimise_worker(args: argparse.Namespace) -> None:
+    """Run this code's `optimize_sequence` on the completed motions listed in `args.inputs_json` (identical
+    inputs for both codes); write each result beside and the seconds to `args.result`."""
+    sys.path.insert(0, str(Path(args.tree).resolve()))
+    import numpy as np
+    import torch
+
+    from scenemotion.config import DEFAULT_POPULATE
+    from scenemotion.geometry.preprocess import preprocess_scene
+    from scenemotion.geometry.sdf_torch import TorchSDF
+    from scenemotion.optimize.motion import optimize_sequence
+    from scenemotion.pipeline import load_pipeline_models
+
+    torch.set_num_threads(args.threads)
+    body = load_pipeline_models(DEFAULT_POPULATE).body
+    out, seconds = Path(args.out), []
+    out.mkdir(parents=True, exist_ok=True)
+    for i, item in enumerate(json.loads(Path(args.inputs_json).read_text())):
+        pre = preprocess_scene(item["mesh"], DEFAULT_POPULATE.preprocess, cache_root=args.cache)
+        z = np.load(item["npz"])
+        t = time.perf_counter()
+        f = optimize_sequence(body, TorchSDF(pre.sdf), pre.floor, z["pose"], z["global_orient"], z["transl"],
+                              z["anchor_frames"], float(z["fps"]), DEFAULT_POPULATE.optim)
+        seconds.append(time.perf_counter() - t)
+        np.savez(out / f"{i:03d}.npz", pose=f.pose, global_orient=f.global_orient, transl=f.transl,
+                 frame_actions=z["frame_actions"])
+    Path(args.result).write_text(json.dumps({"seconds": seconds}))
+
+
 # ---- the parent: rooms, the two codes, quality on one ruler -----------------------------------------------
 
 def make_rooms(n_unseen: int, folder: Path) -> list[dict]:
@@ -112,8 +143,15 @@ def run_code(label: str, tree: Path, args: argparse.Namespace, rooms_json: Path,
     return json.loads(result.read_text())
 
 
-def quality(runs: list[dict], rooms: list[dict], corpus: str | None) -> dict[str, float]:
-    """The quality measures of every sample the runs wrote, by this tree's code."""
+def run_groups(runs: list[dict]) -> list[tuple[str, list[Path]]]:
+    """(room, the motion.npz of each sample) of every run, as the populate runs wrote them."""
+    return [(run["room"], sorted(Path(run["folder"]).glob(f"*_seed{run['repeat']}/sample_*/motion.npz")))
+            for run in runs]
+
+
+def quality(groups: list[tuple[str, list[Path]]], rooms: list[dict], corpus: str | None) -> dict[str, float]:
+    """The quality measures of the motions of every group (the samples of one run: APD is within a group),
+    measured by this tree's code; joints are posed from each file's pose, orientation and translation."""
     sys.path.insert(0, str(ROOT))
     import numpy as np
 
@@ -132,13 +170,13 @@ def quality(runs: list[dict], rooms: list[dict], corpus: str | None) -> dict[str
               for r in rooms}
     sums = {k: 0.0 for k in ("nc", "deep", "floating", "contact")}
     frames, moves, skates, apds, gauss = 0, [], [], [], RunningGaussian()
-    for run in runs:
-        pre = scenes[run["room"]]
+    for room, files in groups:
+        pre = scenes[room]
         floor_z = float(pre.floor.floor_z)
         joints_of_run = []
-        for npz in sorted(Path(run["folder"]).glob(f"*_seed{run['repeat']}/sample_*/motion.npz")):
+        for npz in files:
             m = np.load(npz)
-            _, v = posed_body(body, m["pose"], m["global_orient"], m["transl"])
+            joints, v = posed_body(body, m["pose"], m["global_orient"], m["transl"])
             d = pre.sdf.query(v.reshape(-1, 3)).reshape(v.shape[:2])
             n = len(v)
             frames += n
@@ -147,11 +185,11 @@ def quality(runs: list[dict], rooms: list[dict], corpus: str | None) -> dict[str
             sums["floating"] += float((np.abs(d).min(1) > 0.03).sum())
             sums["contact"] += float((d < 0.02).any(1).sum())
             moves.append(float(np.linalg.norm(np.diff(v, axis=0), axis=-1).max()))
-            labels = steady_walking(m["joints"], m["frame_actions"], names, 30.0, floor_z, float(rest[0, 2]))
-            gait = summarize_gait(motion_gait_stats(m["joints"], labels, names, 30.0, floor_z, leg_length_m(names, rest)))
+            labels = steady_walking(joints, m["frame_actions"], names, 30.0, floor_z, float(rest[0, 2]))
+            gait = summarize_gait(motion_gait_stats(joints, labels, names, 30.0, floor_z, leg_length_m(names, rest)))
             if np.isfinite(gait["mid_stance_speed_mps"]):
                 skates.append(float(gait["mid_stance_speed_mps"]))
-            joints_of_run.append(resample_frames(m["joints"], 60))
+            joints_of_run.append(resample_frames(joints, 60))
             gauss.add(frame_features(m["pose"], m["global_orient"], m["transl"], floor_z, 30.0))
         if len(joints_of_run) >= 2:
             apds.append(apd(np.stack(joints_of_run).reshape(len(joints_of_run), 60, -1)))
@@ -165,6 +203,35 @@ def quality(runs: list[dict], rooms: list[dict], corpus: str | None) -> dict[str
 
         out["fd"] = fd_between(gauss, corpus_gaussian(load_corpus(corpus), {}, 30.0))
     return out
+
+
+def completed_inputs(rooms: list[dict], samples: int, folder: Path) -> list[dict]:
+    """Completed motions (populate without optimisation, seed 0, this tree) of every room: the identical inputs
+    on which both codes' optimisation is compared."""
+    sys.path.insert(0, str(ROOT))
+    from scenemotion.config import DEFAULT_POPULATE
+    from scenemotion.pipeline import load_pipeline_models, populate
+
+    config = DEFAULT_POPULATE.replace(optimize=False, preview=False, glb=False, bvh=False)
+    models = load_pipeline_models(config)
+    items = []
+    for room in rooms:
+        populate(room["mesh"], room["actions"], samples, 0, config, out=folder, cache_root=str(ROOT / ".cache"),
+                 models=models)
+        for npz in sorted((folder / Path(room["mesh"]).stem).glob("*_seed0/sample_*/motion.npz")):
+            items.append({"room": room["name"], "mesh": room["mesh"], "npz": str(npz)})
+    return items
+
+
+def optimise_code(label: str, tree: Path, args: argparse.Namespace, inputs_json: Path, work: Path) -> tuple[list, float]:
+    result = work / f"opt-{label}.json"
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--optimise-worker", "--tree", str(tree), "--inputs-json",
+           str(inputs_json), "--out", str(work / f"opt-{label}"), "--result", str(result), "--cache",
+           str(work / "cache"), "--threads", str(args.threads)]
+    env = {**os.environ, "OMP_NUM_THREADS": str(args.threads), "PYTHONPATH": str(tree)}
+    subprocess.run(cmd, check=True, env=env, cwd=str(tree))
+    seconds = sum(json.loads(result.read_text())["seconds"])
+    return sorted((work / f"opt-{label}").glob("*.npz")), seconds
 
 
 def summary(result: dict) -> dict:
@@ -190,27 +257,38 @@ def main() -> None:
     ap.add_argument("--keep", default=None, help="keep every output here (default: a temporary folder)")
     ap.add_argument("--config", default=None, help='settings of this tree\'s run as JSON, e.g. \'{"optim": {"iterations": 80}}\'')
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
-    for hidden in ("--tree", "--rooms-json", "--out", "--result", "--cache", "--config-json"):
+    ap.add_argument("--optimise-worker", action="store_true", help=argparse.SUPPRESS)
+    for hidden in ("--tree", "--rooms-json", "--inputs-json", "--out", "--result", "--cache", "--config-json"):
         ap.add_argument(hidden, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
         return worker(args)
+    if args.optimise_worker:
+        return optimise_worker(args)
 
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="populate_bench_"))
     work.mkdir(parents=True, exist_ok=True)
     rooms = make_rooms(args.unseen, work / "rooms")
     rooms_json = work / "rooms.json"
     rooms_json.write_text(json.dumps(rooms))
-    codes = {}
+    codes, same_inputs = {}, {}
+    inputs = completed_inputs(rooms, args.samples, work / "completed")
+    inputs_json = work / "inputs.json"
+    inputs_json.write_text(json.dumps(inputs))
+    trees = {"this tree": ("current", ROOT)}
     try:
         if args.baseline:
-            codes[f"baseline {args.baseline}"] = run_code("baseline", baseline_tree(args.baseline, work), args,
-                                                          rooms_json, work)
-        codes["this tree"] = run_code("current", ROOT, args, rooms_json, work)
+            trees = {f"baseline {args.baseline}": ("baseline", baseline_tree(args.baseline, work)), **trees}
+        for name, (label, tree) in trees.items():
+            codes[name] = run_code(label, tree, args, rooms_json, work)
+            same_inputs[name] = optimise_code(label, tree, args, inputs_json, work)
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "prune"], check=False)
     sums = {k: summary(v) for k, v in codes.items()}
-    quals = {k: quality(v["runs"], rooms, args.corpus) for k, v in codes.items()}
+    quals = {k: quality(run_groups(v["runs"]), rooms, args.corpus) for k, v in codes.items()}
+    groups_of = lambda files: [(room, [f for f, item in zip(files, inputs) if item["room"] == room])  # noqa: E731
+                               for room in dict.fromkeys(item["room"] for item in inputs)]
+    same = {k: quality(groups_of(files), rooms, args.corpus) for k, (files, _) in same_inputs.items()}
     labels = list(codes)
     print(f"populate of {len(rooms)} rooms ({', '.join(r['name'] for r in rooms)}) × {args.repeat} seeds × "
           f"{args.samples} samples, default outputs, {args.threads} torch thread(s), preprocessing cached")
@@ -240,6 +318,24 @@ def main() -> None:
     row("APD", [quals[k]["apd"] for k in labels], "{:.2f}")
     if args.corpus:
         row("FD vs the corpus", [quals[k]["fd"] for k in labels], "{:.3f}")
+    print()
+    print(f"The optimisation alone on identical inputs: the {len(inputs)} completed motions of seed 0 (this tree's "
+          f"anchors, paths and completion; {same[labels[0]]['frames']} frames)")
+    print()
+    print("| measure | " + " | ".join(labels) + (" | ratio |" if len(labels) == 2 else " |"))
+    print("|---|" + "---|" * (len(labels) + (1 if len(labels) == 2 else 0)))
+    row("optimisation s", [same_inputs[k][1] for k in labels], "{:.1f}", True)
+    row("optimisation frames / s", [same[k]["frames"] / same_inputs[k][1] for k in labels], "{:.1f}", True)
+    row("non-collision %", [100 * same[k]["non_collision"] for k in labels], "{:.2f}")
+    row("frames ≥ 5 cm deep %", [100 * same[k]["deep"] for k in labels], "{:.2f}")
+    row("floating frames %", [100 * same[k]["floating"] for k in labels], "{:.2f}")
+    row("contact within 2 cm %", [100 * same[k]["contact_2cm"] for k in labels], "{:.2f}")
+    row("mid-stance ankle speed m/s (median)", [same[k]["mid_stance_mps"] for k in labels], "{:.3f}")
+    row("largest vertex move m (max over sequences)", [same[k]["max_move_m"] for k in labels], "{:.3f}")
+    row("... median over sequences", [same[k]["median_max_move_m"] for k in labels], "{:.3f}")
+    row("APD", [same[k]["apd"] for k in labels], "{:.2f}")
+    if args.corpus:
+        row("FD vs the corpus", [same[k]["fd"] for k in labels], "{:.3f}")
     print(f"\noutputs in {work}")
 
 
