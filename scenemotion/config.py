@@ -371,7 +371,7 @@ class MotionOptimConfig(_Config):
     trajectory and pose, and the anchors (pinned by default, else the w_anchor term).
     """
 
-    iterations: int = 80  #: paper: 100; 80 with the active vertices and the settling (docs/performance.md, "Throughput")
+    iterations: int = 100  #: paper: 100 (80 was faster but moved one sequence's worst frame more: docs/performance.md, "Throughput")
     lr: float = 1e-2  #: paper: 1e-2
     w_foot_contact: float = 100.0  #: m² gap of stance soles; 1 left stance feet up to 6 cm off the floor
     w_foot_skate: float = 1.0

@@ -145,7 +145,7 @@ def test_stance_feet_stop_sliding_and_land_on_the_floor(body, scene, spoiled, op
 def test_trajectory_stays_near_the_input(spoiled, optimised):
     pose, orient, transl, sunk, _ = spoiled
     d = (optimised.transl - transl).numpy()
-    assert np.abs(d[:, :2]).max() < 0.05  # sway and the push are resolved mostly by the legs and a small step (4.4 cm after 60 steps)
+    assert np.abs(d[:, :2]).max() < 0.04  # sway and the push are resolved mostly by the legs and a small step
     assert np.abs(d[:, :2]).mean() < 0.015
     lift = d[sunk, 2]
     assert 0.6 * SINK_M < np.median(lift) < 1.4 * SINK_M  # the sunk body comes up by about the sink
