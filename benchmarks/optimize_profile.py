@@ -13,16 +13,16 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from measure import median_ms  # noqa: E402
 
 import scenemotion.optimize.losses as losses  # noqa: E402
 import scenemotion.optimize.motion as motion  # noqa: E402
@@ -33,15 +33,9 @@ from scenemotion.optimize.footplant import plant_feet  # noqa: E402
 from scenemotion.pipeline import load_pipeline_models, populate  # noqa: E402
 
 
-def timed(fn, n: int = 10) -> float:
-    """Median milliseconds of `fn()` over `n` calls after one warm-up call."""
-    fn()
-    times = []
-    for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return 1000 * statistics.median(times)
+def timed(fn) -> float:
+    """Median milliseconds of `fn()` over 10 calls after one warm-up call."""
+    return median_ms(fn, 10, warmup=1)
 
 
 def main() -> None:

@@ -246,6 +246,20 @@ def summary(result: dict) -> dict:
             "peak_rss_gb": result["peak_rss_gb"]}
 
 
+def quality_rows(row, quals: dict[str, dict], labels: list[str], unit: str, corpus: str | None) -> None:
+    """The quality measures of `quality()` for each code in `labels`, one table row each (`row` prints one)."""
+    row("non-collision %", [100 * quals[k]["non_collision"] for k in labels], "{:.2f}")
+    row("frames ≥ 5 cm deep %", [100 * quals[k]["deep"] for k in labels], "{:.2f}")
+    row("floating frames %", [100 * quals[k]["floating"] for k in labels], "{:.2f}")
+    row("contact within 2 cm %", [100 * quals[k]["contact_2cm"] for k in labels], "{:.2f}")
+    row("mid-stance ankle speed m/s (median)", [quals[k]["mid_stance_mps"] for k in labels], "{:.3f}")
+    row(f"largest vertex move m (max over {unit})", [quals[k]["max_move_m"] for k in labels], "{:.3f}")
+    row(f"... median over {unit}", [quals[k]["median_max_move_m"] for k in labels], "{:.3f}")
+    row("APD", [quals[k]["apd"] for k in labels], "{:.2f}")
+    if corpus:
+        row("FD vs the corpus", [quals[k]["fd"] for k in labels], "{:.3f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--baseline", default="eaee205", help="git ref of the code to compare with ('' to skip)")
@@ -290,11 +304,15 @@ def main() -> None:
                                for room in dict.fromkeys(item["room"] for item in inputs)]
     same = {k: quality(groups_of(files), rooms, args.corpus) for k, (files, _) in same_inputs.items()}
     labels = list(codes)
+
+    def header() -> None:
+        print("| measure | " + " | ".join(labels) + (" | ratio |" if len(labels) == 2 else " |"))
+        print("|---|" + "---|" * (len(labels) + (1 if len(labels) == 2 else 0)))
+
     print(f"populate of {len(rooms)} rooms ({', '.join(r['name'] for r in rooms)}) × {args.repeat} seeds × "
           f"{args.samples} samples, default outputs, {args.threads} torch thread(s), preprocessing cached")
     print()
-    print("| measure | " + " | ".join(labels) + (" | ratio |" if len(labels) == 2 else " |"))
-    print("|---|" + "---|" * (len(labels) + (1 if len(labels) == 2 else 0)))
+    header()
 
     def row(name: str, values: list[float], fmt: str, ratio: bool = False) -> None:
         cells = [fmt.format(v) if v is not None else "–" for v in values]
@@ -308,34 +326,15 @@ def main() -> None:
         row(f"{s} s (all runs)", [sums[k]["stages"][s] for k in labels], "{:.1f}", True)
     row("wall s (all runs)", [sums[k]["seconds"] for k in labels], "{:.1f}", True)
     row("peak RSS GB (worker)", [sums[k]["peak_rss_gb"] for k in labels], "{:.2f}")
-    row("non-collision %", [100 * quals[k]["non_collision"] for k in labels], "{:.2f}")
-    row("frames ≥ 5 cm deep %", [100 * quals[k]["deep"] for k in labels], "{:.2f}")
-    row("floating frames %", [100 * quals[k]["floating"] for k in labels], "{:.2f}")
-    row("contact within 2 cm %", [100 * quals[k]["contact_2cm"] for k in labels], "{:.2f}")
-    row("mid-stance ankle speed m/s (median)", [quals[k]["mid_stance_mps"] for k in labels], "{:.3f}")
-    row("largest vertex move m (max / median of samples)", [quals[k]["max_move_m"] for k in labels], "{:.3f}")
-    row("... median over samples", [quals[k]["median_max_move_m"] for k in labels], "{:.3f}")
-    row("APD", [quals[k]["apd"] for k in labels], "{:.2f}")
-    if args.corpus:
-        row("FD vs the corpus", [quals[k]["fd"] for k in labels], "{:.3f}")
+    quality_rows(row, quals, labels, "samples", args.corpus)
     print()
     print(f"The optimisation alone on identical inputs: the {len(inputs)} completed motions of seed 0 (this tree's "
           f"anchors, paths and completion; {same[labels[0]]['frames']} frames)")
     print()
-    print("| measure | " + " | ".join(labels) + (" | ratio |" if len(labels) == 2 else " |"))
-    print("|---|" + "---|" * (len(labels) + (1 if len(labels) == 2 else 0)))
+    header()
     row("optimisation s", [same_inputs[k][1] for k in labels], "{:.1f}", True)
     row("optimisation frames / s", [same[k]["frames"] / same_inputs[k][1] for k in labels], "{:.1f}", True)
-    row("non-collision %", [100 * same[k]["non_collision"] for k in labels], "{:.2f}")
-    row("frames ≥ 5 cm deep %", [100 * same[k]["deep"] for k in labels], "{:.2f}")
-    row("floating frames %", [100 * same[k]["floating"] for k in labels], "{:.2f}")
-    row("contact within 2 cm %", [100 * same[k]["contact_2cm"] for k in labels], "{:.2f}")
-    row("mid-stance ankle speed m/s (median)", [same[k]["mid_stance_mps"] for k in labels], "{:.3f}")
-    row("largest vertex move m (max over sequences)", [same[k]["max_move_m"] for k in labels], "{:.3f}")
-    row("... median over sequences", [same[k]["median_max_move_m"] for k in labels], "{:.3f}")
-    row("APD", [same[k]["apd"] for k in labels], "{:.2f}")
-    if args.corpus:
-        row("FD vs the corpus", [same[k]["fd"] for k in labels], "{:.3f}")
+    quality_rows(row, same, labels, "sequences", args.corpus)
     print(f"\noutputs in {work}")
 
 

@@ -142,7 +142,7 @@ class LoadedRoom:
 
     @cached_property
     def lookup(self) -> GridSampleSDF:
-        return GridSampleSDF(self.sdf)
+        return self.context.sdf_lookup  # the anchors' lookup: one copy of the grid for both
 
     @cached_property
     def furniture(self) -> FurnitureLayout | None:
