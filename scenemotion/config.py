@@ -296,8 +296,8 @@ class CompletionConfig(_Config):
 
     frames: int = 60  #: M, frames per piece (paper: 60)
     fps: float = 30.0
-    piece_length_m: float = 1.6  #: target path length of one piece; paths split into equal pieces near this
-    transition_piece_m: float = 0.5  #: path length of the piece next to a sit / lie / squat anchor (getting up or down)
+    piece_length_m: float = 1.6  #: longest path length of one piece (M frames: at most 0.8 m/s); paths split into equal pieces
+    transition_piece_m: float = 0.5  #: least path length of the piece next to a sit / lie / squat anchor (else its connector)
     intermediate_action: str = "walk"  #: action label of the intermediate anchors at split points
     scene_points: int = 256  #: points of the local scene context (PointNet input)
     context_half_m: float = 1.5  #: scene points come from a box of ±this around the piece centre (x, y)
@@ -330,7 +330,8 @@ class FootPlantConfig(_Config):
 
     enabled: bool = True
     on_feet_ratio: float = 0.45  #: pelvis at least this share of its standing height above the floor ...
-    max_tilt_deg: float = 60.0  #: ... and the trunk tilted less than this: the feet belong on the floor
+    max_tilt_deg: float = 60.0  #: ... and the trunk tilted less than this ...
+    max_thigh_deg: float = 60.0  #: ... and the thighs (mean of both) less than this from straight down: the feet belong on the floor
     upright_ratio: float = 0.65  #: only above this share of the standing pelvis height does the body step
     min_frames: int = 8  #: shorter on-feet stretches are left as they are
     flat_share: float = 0.45
@@ -379,6 +380,8 @@ class MotionOptimConfig(_Config):
     w_support: float = 100.0  #: m² gap beyond `support_margin_m` between the body and its nearest surface, per frame
     support_margin_m: float = 0.02  #: a frame whose nearest vertex is this close to a surface is supported
     w_smooth: float = 1.0
+    w_jump: float = 100.0  #: m² per frame, summed over vertices: a vertex moving more than `max_vertex_move_m` per frame
+    max_vertex_move_m: float = 0.08  #: ... beyond its input's move (the issue's limit is 0.1 m; the second planting follows)
     w_fidelity: float = 1.0
     w_anchor: float = 1000.0  #: with pin_anchors=False: a mean over the few anchor frames, holds them to ~1 mm
     w_pose_fidelity: float = 0.1  #: keeps the pose code near the synthesized one
@@ -391,16 +394,19 @@ class MotionOptimConfig(_Config):
     settle_margin_m: float = 0.01  #: after optimising, a floating body comes down to this gap (`settle_onto_support`; 0: off)
     residual_sigma_frames: float = 2.0  #: residuals are smoothed in time by a Gaussian of this sigma (0: per frame)
     pin_anchors: bool = True  #: anchor frames keep their input exactly (else only the w_anchor term holds them)
+    anchor_taper_frames: int = 6  #: ... and the residual rises from 0 to full over this many frames either side
     plant: FootPlantConfig = FootPlantConfig()  #: planted feet before and after the Adam steps
+    replant_max_m: float = 0.02  #: the planting after the Adam steps moves no vertex further (else it fades out; 0: no cap)
 
     def __post_init__(self) -> None:
         if (self.iterations < 0 or not self.lr > 0 or self.penetration_vertex_stride < 1
                 or self.penetration_contact_tolerance_m < 0 or self.stance_speed_mps < 0
                 or self.residual_sigma_frames < 0 or self.scene_vertices_per_frame < 0 or self.active_refresh_steps < 1
-                or self.settle_margin_m < 0):
+                or self.settle_margin_m < 0 or self.anchor_taper_frames < 0):
             raise ConfigError("MotionOptimConfig: iterations >= 0, lr > 0, penetration_vertex_stride >= 1, "
                               "penetration_contact_tolerance_m, stance_speed_mps, residual_sigma_frames, "
-                              "scene_vertices_per_frame, settle_margin_m >= 0, active_refresh_steps >= 1")
+                              "scene_vertices_per_frame, settle_margin_m, anchor_taper_frames >= 0, "
+                              "active_refresh_steps >= 1")
 
 
 DEFAULT_MOTION_OPTIM = MotionOptimConfig()

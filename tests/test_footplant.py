@@ -140,3 +140,53 @@ def test_planting_can_be_turned_off(body) -> None:
     pose, orient, transl = _gliding_walk(body, 1.5)
     out = plant_feet(body, 0.0, pose, orient, transl, FPS, DEFAULT_FOOT_PLANT.replace(enabled=False))
     np.testing.assert_allclose(out.pose, pose, atol=1e-6)
+
+
+def _moves(vertices: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.diff(vertices, axis=0), axis=-1).max(1)  # (T - 1,) largest vertex move per frame
+
+
+def test_a_body_seated_on_a_bed_edge_keeps_its_legs(body) -> None:
+    """On a 0.6 m bed edge the pelvis is three quarters of its standing height up, trunk upright: by height
+    and tilt alone it would be "on its feet", and the legs were pulled down to footprints on the floor. Level
+    thighs say it sits."""
+    from scenemotion.body.pose_code import encode
+    from scenemotion.datasets.corpus.poses import sit_pose
+
+    t = 60
+    local = sit_pose(tuple(body.bone_names), np.random.default_rng(0), seat_height_m=0.6).rotations
+    pose = encode(torch.as_tensor(np.repeat(local[None], t, 0), dtype=torch.float32)).numpy()
+    orient = body.identity_orient(t).numpy()
+    transl = np.tile([1.0, 1.0, 0.75 * float(body.rest_transl[2])], (t, 1))
+    out = plant_feet(body, 0.0, pose, orient, transl, FPS)
+    np.testing.assert_allclose(out.pose, pose, atol=1e-6)
+    assert not out.stance.any()
+
+
+def test_legs_rebuilt_next_to_an_anchor_frame_fade_into_the_anchor_without_a_jump(body, walk) -> None:
+    """An anchor in mid-walk keeps its input legs exactly; the rebuilt legs around it fade into them over a few
+    frames instead of jumping in one (the 0.3 m knee jumps next to sit anchors)."""
+    (pose, orient, transl), planted = walk
+    anchor = 60
+    out = plant_feet(body, 0.0, pose, orient, transl, FPS, anchor_frames=[anchor])
+    np.testing.assert_allclose(out.pose[anchor], pose[anchor], atol=1e-6)
+    _, v_in = _joints(body, pose, orient, transl)
+    _, v_planted = _joints(body, planted.pose, planted.global_orient, planted.transl)
+    _, v = _joints(body, out.pose, out.global_orient, out.transl)
+    assert np.abs(v_planted[anchor] - v_in[anchor]).max() > 0.05  # without the anchor the legs there differ
+    near = _moves(v)[anchor - 8:anchor + 8]
+    assert near.max() < 0.1 and near.max() < 1.5 * _moves(v_planted).max()
+
+
+def test_a_fading_target_moves_the_ankle_a_few_centimetres_per_frame() -> None:
+    from scenemotion.optimize.footplant import rate_limited
+
+    weight = np.zeros((60, 2))
+    weight[10:50] = 1.0  # a step in, a step out
+    reach = np.full((60, 2), 0.5)
+    reach[:, 1] = 0.01  # a target 1 cm away may fade at once
+    out = rate_limited(weight, reach, 0.04)
+    assert np.all(out <= weight + 1e-12)
+    assert np.abs(np.diff(out[:, 0])).max() <= 0.04 / 0.5 + 1e-12
+    assert out[30, 0] == 1.0 and out[12, 0] < 0.5  # the middle keeps its full weight; the ends fade
+    np.testing.assert_array_equal(out[:, 1], weight[:, 1])

@@ -359,3 +359,58 @@ def test_settling_brings_a_floating_body_down_without_entering_the_scene(body, s
     assert np.median(after[10:]) < margin + 0.005 and after[10:].max() < 0.03  # no floating frame left
     supported = settle_onto_support(body, lookup, scene.floor, pose, orient, transl, [0], margin)
     assert np.abs(supported - transl).max() < 0.005  # a walk on the floor stays (its swing frames barely move)
+
+
+def _vertex_moves(body, pose, orient, transl) -> torch.Tensor:
+    with torch.no_grad():
+        v = body(torch.as_tensor(pose), torch.as_tensor(orient), torch.as_tensor(transl)).vertices
+    return (v[1:] - v[:-1]).norm(dim=-1)  # (T - 1, V)
+
+
+def test_the_optimiser_frees_a_limb_from_furniture_without_throwing_it_in_one_frame(body, scene, sdf, clean_walk):
+    """Three frames of the walk jump 25 cm sideways into the desk (the input jumps there itself). Pulling them
+    out may not move any vertex faster than the input did or 8 cm per frame (the jump term): without the term
+    the optimiser adds 3 cm per frame and more."""
+    pose, orient, transl = clean_walk
+    bad = transl.numpy().astype(np.float64).copy()
+    into = np.flatnonzero(np.abs(transl[:, 0].numpy() - 2.0) < 0.06)
+    assert len(into) >= 2
+    bad[into, 1] += 0.25
+    bad = torch.as_tensor(bad, dtype=torch.float32)
+    allowed = _vertex_moves(body, pose, orient, bad).clamp_min(MotionOptimConfig().max_vertex_move_m)
+    excess = {}
+    for w in (0.0, MotionOptimConfig().w_jump):
+        out = optimize_motion(body, sdf, scene.floor, pose, orient, bad, [0, len(bad) - 1],
+                              MotionOptimConfig(w_jump=w), FPS)
+        excess[w] = float((_vertex_moves(body, out.pose, out.global_orient, out.transl) - allowed).max())
+        after = penetration_stats(body, sdf, out.pose, out.global_orient, out.transl, ground=scene.floor)
+        assert after.max_m < 0.015  # out of the desk either way
+    assert excess[MotionOptimConfig().w_jump] < 0.005
+    assert excess[0.0] > 0.02
+
+
+def test_the_residual_tapers_to_zero_at_the_anchor_frames() -> None:
+    from scenemotion.optimize.motion import anchor_taper
+
+    mask = torch.zeros(2, 30, dtype=torch.bool)
+    mask[0, [0, 20]] = True
+    taper = anchor_taper(mask, 6)
+    assert taper[0, 0] == 0 and taper[0, 20] == 0
+    np.testing.assert_allclose(taper[0, 14:27].numpy(), np.r_[6, 5, 4, 3, 2, 1, 0, 1, 2, 3, 4, 5, 6] / 6)
+    assert torch.all(taper[1] == 1)  # a sequence without anchors is free everywhere
+    assert torch.equal(anchor_taper(mask, 0), (~mask).double())
+
+
+def test_the_second_planting_may_not_undo_what_the_optimiser_freed(body, clean_walk):
+    """`small_correction` keeps an after-motion where it moves no vertex more than the cap from the before-motion,
+    and fades it out where it would move one further."""
+    from scenemotion.optimize.motion import small_correction
+
+    pose, orient, transl = (x.numpy() for x in clean_walk)
+    after_t = transl.copy()
+    after_t[:, 2] += 0.005  # 5 mm everywhere: kept
+    after_t[40:50, 1] += 0.3  # 30 cm at ten frames: faded out there
+    p, t = small_correction(body, (pose, orient, transl), (pose, orient, after_t), 0.02)
+    np.testing.assert_allclose(t[:30], after_t[:30], atol=1e-6)
+    assert np.abs(t[40:50, 1] - transl[40:50, 1]).max() < 0.04  # of 0.3
+    np.testing.assert_allclose(p, pose, atol=2e-4)  # the same pose, re-orthonormalised

@@ -1,6 +1,6 @@
 """Stage 3 at inference (supplement, "inference"): a whole sequence of anchors and planned paths → one motion.
 
-Each planned path is split into pieces of about equal length (`CompletionConfig.piece_length_m`); every
+Each planned path is split into equal pieces of at most `CompletionConfig.piece_length_m`; every
 split point gets an intermediate "walk" anchor (pose from the anchor pose CVAE, placed on the path with
 the path's heading); the Path Refiner + Motion Synthesizer complete every piece in M frames, all pieces
 of a sequence in one batched call; the pieces are moved to the world, pinned to their end anchors and
@@ -85,18 +85,34 @@ def anchor_states(actions: Sequence[str], pose: np.ndarray, global_orient: np.nd
 # --- path pieces --------------------------------------------------------------------------------
 
 def piece_count(length_m: float, piece_length_m: float) -> int:
-    """Pieces of about `piece_length_m` a path of `length_m` splits into (at least one)."""
-    return max(1, int(round(length_m / piece_length_m)))
+    """Pieces of at most `piece_length_m` a path of `length_m` splits into (at least one). At most, not about:
+    every piece takes the same M frames, so the longest piece sets the fastest walk, and a walk faster than
+    about 0.8 m/s swings the planted foot faster than 0.1 m per frame (peak ≈ 3.1× the pelvis speed)."""
+    return max(1, int(np.ceil(length_m / piece_length_m - 1e-6)))
 
 
-def split_points(length_m: float, start_action: str, end_action: str, config: CompletionConfig) -> np.ndarray:
+def connector_lengths(path: PlannedPath) -> tuple[float, float]:
+    """Path length (m) off the walkable grid at the start and at the end of `path`: the connectors from an
+    off-grid anchor (a seat, a bed) to its approach cell; 0 for an end on the grid."""
+    arc = arclength(path.xy)
+    on_grid = np.nonzero(~np.asarray(path.connector, bool))[0]
+    if not len(on_grid):
+        return float(arc[-1]), float(arc[-1])
+    return float(arc[on_grid[0]]), float(arc[-1] - arc[on_grid[-1]])
+
+
+def split_points(length_m: float, start_action: str, end_action: str, config: CompletionConfig,
+                 connectors: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """Arc lengths (K + 1,) of the piece boundaries of a path, ends included.
 
-    A piece next to an anchor where the body is not upright (sit, lie, squat) covers only
-    `transition_piece_m` of the path: getting up or down takes most of its M frames, as in the corpus'
-    transitions. The rest is split into pieces of equal length near `piece_length_m`."""
-    head = config.transition_piece_m if start_action not in UPRIGHT_ACTIONS else 0.0
-    tail = config.transition_piece_m if end_action not in UPRIGHT_ACTIONS else 0.0
+    A piece next to an anchor where the body is not upright (sit, lie, squat) covers `transition_piece_m`
+    of the path, or the whole connector from the anchor to its approach cell when that is longer
+    (`connectors`, m at the start and the end): getting up or down takes most of its M frames, as in the
+    corpus' transitions, and the walking anchor between it and the walk stands on walkable floor — not
+    inside the bed or the chair the connector crosses. The rest is split into equal pieces of at most
+    `piece_length_m`."""
+    head = max(config.transition_piece_m, connectors[0]) if start_action not in UPRIGHT_ACTIONS else 0.0
+    tail = max(config.transition_piece_m, connectors[1]) if end_action not in UPRIGHT_ACTIONS else 0.0
     if head + tail >= 0.75 * length_m:  # too short for transitions and walking: equal pieces
         n = piece_count(length_m, config.piece_length_m)
         return np.linspace(0.0, length_m, n + 1)
@@ -319,7 +335,8 @@ def complete_sequence(scene: PreprocessedScene, anchors: Sequence[AnchorState], 
                           f"got {len(paths)}")
     gen = torch.Generator().manual_seed(int(seed))
     h, m = config.hold_frames, config.frames
-    bounds = [split_points(p.length_m, anchors[i].action, anchors[i + 1].action, config) for i, p in enumerate(paths)]
+    bounds = [split_points(p.length_m, anchors[i].action, anchors[i + 1].action, config, connector_lengths(p))
+              for i, p in enumerate(paths)]
     inter = intermediate_states(paths, bounds, config, pose_model, body, gen)
     per_path = make_pieces(anchors, paths, inter, bounds, m)
     flat = [pc for pieces in per_path for pc in pieces]

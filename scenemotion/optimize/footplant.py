@@ -431,7 +431,10 @@ def foot_targets(rig: Rig, ground: Ground, rot: np.ndarray, pos: np.ndarray, fps
                           np.zeros((t, 2), bool), np.zeros((t, 2)), np.zeros(t, bool), np.zeros(t))
     height = (pos[:, 0, 2] - ground(pos[:, 0, :2])) / rig.pelvis_height_m
     tilt = np.degrees(np.arccos(np.clip(rot[:, 0, 2, 2], -1.0, 1.0)))
-    on_feet = (height >= config.on_feet_ratio) & (tilt < config.max_tilt_deg)
+    # a seated body's thighs are near level: on a bed's edge its pelvis is as high as a standing one's
+    thigh = np.stack([pos[:, rig.legs[s].knee] - pos[:, rig.legs[s].hip] for s in SIDES], 1)  # (T, 2, 3)
+    thigh_deg = np.degrees(np.arccos(np.clip(-thigh[..., 2] / np.linalg.norm(thigh, axis=-1), -1.0, 1.0))).mean(1)
+    on_feet = (height >= config.on_feet_ratio) & (tilt < config.max_tilt_deg) & (thigh_deg < config.max_thigh_deg)
     targets.upright[:] = on_feet & (height >= config.upright_ratio)
     foot_yaw = np.stack([_heading(rot[:, rig.legs[s].ankle]) for s in SIDES], 1)
     for a, b in on_feet_runs(on_feet, config.min_frames):
@@ -588,11 +591,36 @@ def plant_feet(body: BodyModel, ground: GroundHeight | FloorMaps | float, pose: 
         weight = reach_weight(rig, lowered, targets)
     transl[:, 2] += bob - drop
     pos[..., 2] -= drop[:, None]
+    reach = np.stack([np.linalg.norm(targets.ankle[:, f] - pos[:, rig.legs[s].ankle], axis=-1)
+                      for f, s in enumerate(SIDES)], 1)
+    weight = rate_limited(weight, reach, WEIGHT_STEP_M)
     solved = solve_legs(rig, local, rot, pos, targets, weight)
-    exact = free <= 0.0
-    solved[exact] = local[exact]
+    # towards an anchor frame the rebuilt legs fade back into the input's (exact at the anchor): a leg solved
+    # next to an anchor kept exactly would otherwise jump in one frame (up to 0.3 m at a sit anchor's knee)
+    pin = 1.0 - free
+    for j in np.nonzero(np.abs(solved - local).max(axis=(0, 2, 3)) > 0)[0]:  # the leg bones
+        solved[:, j] = _blend_rot(solved[:, j], local[:, j], pin)
+    solved[pin >= 1.0] = local[pin >= 1.0]
     return PlantedMotion(rotmat_to_6d(solved).reshape(t, -1).astype(np.float32), orient.astype(np.float32),
                          transl.astype(np.float32), targets.flat & (weight >= 1.0), targets)
+
+
+#: where a target's weight changes, the ankle it pulls moves at most this much further per frame
+WEIGHT_STEP_M = 0.04
+
+
+def rate_limited(weight: np.ndarray, reach_m: np.ndarray, step_m: float) -> np.ndarray:
+    """`weight (T, F)` lowered where needed so that from one frame to the next it changes by at most
+    `step_m` / `reach_m (T, F)` (the distance from the input's ankle to its target): a target far from the
+    foot fades in and out over more frames, so the fade moves the foot at most `step_m` per frame on top of
+    the input's own motion. Never raised."""
+    delta = step_m / np.maximum(reach_m, 1e-6)
+    out = np.array(weight, np.float64, copy=True)
+    for t in range(1, len(out)):  # rises, then (backwards) falls
+        out[t] = np.minimum(out[t], out[t - 1] + delta[t])
+    for t in range(len(out) - 2, -1, -1):
+        out[t] = np.minimum(out[t], out[t + 1] + delta[t])
+    return out
 
 
 #: frames over which the pelvis bob and drop fade out towards an anchor frame

@@ -212,6 +212,20 @@ def smoothness_loss(joints: Tensor, transl: Tensor, pose: Tensor, acc0: Tensor |
             + SPIKE_WEIGHT * spike)
 
 
+def vertex_moves(vertices: Tensor) -> Tensor:
+    """`(B, T − 1, K)` distance (m) each vertex of `vertices (B, T, K, 3)` moves from one frame to the next."""
+    return (vertices[:, 1:] - vertices[:, :-1]).norm(dim=-1)
+
+
+def jump_loss(vertices: Tensor, allowed_m: Tensor) -> Tensor:
+    """`(B,)` per frame the squared excess (m²) of each vertex's move over `allowed_m (B, T − 1, K)`, summed over
+    vertices, averaged over frames: no limb may be thrown out of the furniture in one frame. A sum over the
+    vertices, as the penetration, so that a whole leg jumping costs more than the few vertices it frees."""
+    if vertices.shape[1] < 2:
+        return vertices.new_zeros(vertices.shape[0])
+    return (vertex_moves(vertices) - allowed_m).clamp_min(0.0).square().sum(-1).mean(-1)
+
+
 def trajectory_fidelity_loss(transl: Tensor, transl0: Tensor, global_orient: Tensor, global_orient0: Tensor) -> Tensor:
     """`(B,)` mean over frames of the squared pelvis offset (m²) plus the squared 6D root orientation change."""
     return (transl - transl0).square().sum(-1).mean(1) + (global_orient - global_orient0).square().sum(-1).mean(1)

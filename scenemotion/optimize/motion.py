@@ -16,6 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
+from scipy import ndimage
 from torch import Tensor
 
 import scenemotion.body.pose_code as pose_code
@@ -29,7 +30,7 @@ from scenemotion.optimize.footplant import plant_feet
 from scenemotion.optimize.losses import GridSampleSDF, GroundHeight, as_ground
 
 #: the loss terms, in the order of `MotionOptimResult.losses_before` (plus "total", the weighted sum)
-TERMS: tuple[str, ...] = ("foot_contact", "foot_skate", "penetration", "support", "smooth", "fidelity",
+TERMS: tuple[str, ...] = ("foot_contact", "foot_skate", "penetration", "support", "smooth", "jump", "fidelity",
                           "pose_fidelity", "anchor")
 #: the body parts that rest on seats, beds and backrests, penetrated up to the config's tolerance
 RESTING_PARTS: tuple[str, ...] = ("buttocks", "back")
@@ -139,8 +140,11 @@ class MotionObjective:
         self.tolerance = penetration_tolerances(body, self.vertex_ids, config.penetration_contact_tolerance_m)
         self.active: Tensor | None = None  # (B, T, M) positions in vertex_ids the scene terms read; None: all
         with torch.no_grad():
-            centroid, lowest, _, joints0 = self._pose(pose0, orient0, transl0)
+            centroid, lowest, verts0, joints0 = self._pose(pose0, orient0, transl0)
             self.acc0 = losses.joint_acceleration(joints0) if joints0.shape[1] >= 3 else None
+            # a vertex may move as fast as in the input, or up to config.max_vertex_move_m per frame
+            self.allowed_move = (losses.vertex_moves(verts0).clamp_min(config.max_vertex_move_m)
+                                 if verts0.shape[1] >= 2 else None)
             detected = losses.detect_stance(centroid, lowest, self.ground(centroid[..., :2]), self.fps,
                                             config.stance_speed_mps, config.stance_height_m)
             self.stance = detected if stance is None else stance.reshape(detected.shape).to(torch.bool)
@@ -189,6 +193,8 @@ class MotionObjective:
             "penetration": losses.penetration_loss(sdf, height, tolerance),
             "support": losses.support_loss(sdf, height, self.config.support_margin_m),
             "smooth": losses.smoothness_loss(joints, transl, pose, self.acc0),
+            "jump": (losses.jump_loss(verts, self.allowed_move) if self.allowed_move is not None
+                     else verts.new_zeros(verts.shape[0])),
             "fidelity": losses.trajectory_fidelity_loss(transl, self.transl0, orient, self.orient0),
             "pose_fidelity": losses.pose_fidelity_loss(pose, self.pose0),
             "anchor": losses.anchor_loss(pose, orient, transl, self.pose0, self.orient0, self.transl0, self.anchors),
@@ -198,7 +204,7 @@ class MotionObjective:
         """`(B,)` weighted sum of the terms per sequence (summed over sequences, each is optimised as if alone)."""
         c = self.config
         weights = {"foot_contact": c.w_foot_contact, "foot_skate": c.w_foot_skate, "penetration": c.w_penetration,
-                   "support": c.w_support, "smooth": c.w_smooth, "fidelity": c.w_fidelity,
+                   "support": c.w_support, "smooth": c.w_smooth, "jump": c.w_jump, "fidelity": c.w_fidelity,
                    "pose_fidelity": c.w_pose_fidelity,
                    "anchor": c.w_anchor}
         return sum(weights[k] * terms[k] for k in TERMS)
@@ -241,17 +247,34 @@ def smooth_in_time(x: Tensor, kernel: Tensor | None) -> Tensor:
     return out
 
 
+def anchor_taper(anchors: Tensor, frames: int) -> Tensor:
+    """`(B, T)` float: 0 at the anchor frames of `anchors (B, T)` bool, rising linearly to 1 over `frames` on
+    either side (1 everywhere for a sequence without anchors; `frames` 0: 0 at the anchors, 1 elsewhere)."""
+    b, t = anchors.shape
+    if frames <= 0:
+        return (~anchors).to(torch.float64)
+    idx = torch.arange(t, dtype=torch.float64)
+    gap = torch.full((b, t), float(frames), dtype=torch.float64)
+    for k in range(b):
+        at = idx[anchors[k]]
+        if len(at):
+            gap[k] = torch.minimum(gap[k], (idx[:, None] - at[None]).abs().amin(1))
+    return (gap / frames).clamp(0.0, 1.0)
+
+
 class ResidualMotion:
     """The optimised motion as the input plus residuals: per-frame parameters `(B, T, C)` smoothed in time
-    (`residual_sigma_frames`), times 0 at pinned anchor frames (`pin_anchors`), so Adam's per-step noise
-    cannot become jitter or move an anchor."""
+    (`residual_sigma_frames`), times a taper that is 0 at pinned anchor frames (`pin_anchors`) and 1 from
+    `anchor_taper_frames` away, so Adam's per-step noise cannot become jitter, move an anchor, or open a
+    step between an anchor kept exactly and its moved neighbour."""
 
     def __init__(self, pose0: Tensor, orient0: Tensor, transl0: Tensor, anchors: Tensor,
                  config: MotionOptimConfig) -> None:
         self.initial = (pose0, orient0, transl0)
         self.params = [torch.zeros_like(x, requires_grad=True) for x in self.initial]
         self.kernel = temporal_kernel(config.residual_sigma_frames, pose0.dtype)
-        self.free = (~anchors if config.pin_anchors else torch.ones_like(anchors)).to(pose0.dtype)[..., None]
+        self.free = (anchor_taper(anchors, config.anchor_taper_frames) if config.pin_anchors
+                     else torch.ones_like(anchors, dtype=pose0.dtype)).to(pose0.dtype)[..., None]
 
     def motion(self, params: Sequence[Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """`(pose, global_orient, transl)`, each `(B, T, ·)`, for `params` (default: the live parameters)."""
@@ -345,10 +368,37 @@ def optimize_sequence(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any,
         again = plant_feet(body, ground, p, o, t, fps, config.plant,
                            targets=dataclasses.replace(planted.targets, bob=np.zeros_like(planted.targets.bob)),
                            anchor_frames=anchor_frames)
-        p, o, t = again.pose, again.global_orient, again.transl
+        p, t = small_correction(body, (p, o, t), (again.pose, again.global_orient, again.transl),
+                                config.replant_max_m)
     if config.settle_margin_m > 0:
-        t = settle_onto_support(body, lookup, ground, p, o, t, anchor_frames, config.settle_margin_m)
+        t = settle_onto_support(body, lookup, ground, p, o, t, anchor_frames, config.settle_margin_m,
+                                config.anchor_taper_frames)
     return FinalMotion(t, o, p, dict(res.losses_before), dict(res.losses_after))
+
+
+@torch.no_grad()
+def small_correction(body: BodyModel, before: tuple[np.ndarray, ...], after: tuple[np.ndarray, ...],
+                     max_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """`(pose, transl)` of `after` where it moves no vertex more than `max_m` from `before` (each a
+    `(pose, global_orient, transl)` of one motion with the same root orientation), else blended back towards
+    `before` by `max_m` / that move (the weight smoothed in time: no new step).
+
+    The second planting after the Adam steps is there for the millimetres the steps moved the stance feet;
+    where the steps moved the body out of furniture, pulling its legs back onto the footprints undid that
+    and threw the leg in one frame (0.17 m)."""
+    if max_m <= 0:
+        return after[0], after[2]
+    as_t = lambda x: torch.as_tensor(np.asarray(x), dtype=body.dtype)  # noqa: E731
+    v0 = body(as_t(before[0]), as_t(before[1]), as_t(before[2])).vertices
+    v1 = body(as_t(after[0]), as_t(after[1]), as_t(after[2])).vertices
+    moved = (v1 - v0).norm(dim=-1).amax(-1).double().numpy()
+    weight = np.clip(max_m / np.maximum(moved, 1e-12), 0.0, 1.0)
+    weight = ndimage.gaussian_filter1d(ndimage.minimum_filter1d(weight, 7, mode="nearest"), 2.0, mode="nearest")
+    w = weight[:, None]
+    pose = orthonormal_6d(torch.as_tensor((1 - w) * np.asarray(before[0], np.float64)
+                                          + w * np.asarray(after[0], np.float64))).numpy()
+    transl = (1 - w) * np.asarray(before[2], np.float64) + w * np.asarray(after[2], np.float64)
+    return pose.astype(np.float32), transl.astype(np.float32)
 
 
 #: frames either side of a frame that `settle_onto_support` smooths its drops over
@@ -357,14 +407,14 @@ SETTLE_HALF_WINDOW = 3
 
 @torch.no_grad()
 def settle_onto_support(body: BodyModel, sdf: Any, ground: Ground, pose: np.ndarray, global_orient: np.ndarray,
-                        transl: np.ndarray, anchor_frames: Any, margin_m: float) -> np.ndarray:
+                        transl: np.ndarray, anchor_frames: Any, margin_m: float, taper_frames: int = 0) -> np.ndarray:
     """`transl (T, 3)` lowered where the body floats: a frame whose nearest vertex (all vertices) is more than
     `margin_m` from every surface (the SDF, the floor as a half-space) comes down by that gap less `margin_m`.
 
     Safe by construction: each vertex moves by less than its distance to the nearest surface, so none can
     enter the scene. The drops are the allowances smoothed in time (a Gaussian over ±`SETTLE_HALF_WINDOW`
-    frames), capped by each frame's own allowance, and zero at the anchor frames (kept exactly). Cheap: one
-    forward pass without gradients."""
+    frames), capped by each frame's own allowance, zero at the anchor frames (kept exactly) and rising from
+    there over `taper_frames` (`anchor_taper`). Cheap: one forward pass without gradients."""
     t = len(transl)
     verts = body(torch.as_tensor(pose, dtype=body.dtype), torch.as_tensor(global_orient, dtype=body.dtype),
                  torch.as_tensor(transl, dtype=body.dtype)).vertices  # (T, V, 3)
@@ -378,8 +428,11 @@ def settle_onto_support(body: BodyModel, sdf: Any, ground: Ground, pose: np.ndar
     r = SETTLE_HALF_WINDOW
     taps = np.exp(-0.5 * (np.arange(-r, r + 1) / (r / 2)) ** 2)
     smooth = np.convolve(np.pad(drop, r, mode="edge"), taps / taps.sum(), mode="valid")
+    mask = np.zeros((1, t), bool)
+    mask[0, frames[(frames >= 0) & (frames < t)]] = True
+    ramp = anchor_taper(torch.as_tensor(mask), taper_frames)[0].numpy()  # no step next to an anchor kept exactly
     out = np.array(transl, dtype=np.float32, copy=True)
-    out[:, 2] -= np.minimum(smooth, drop).astype(np.float32)
+    out[:, 2] -= (np.minimum(smooth, drop) * ramp).astype(np.float32)
     return out
 
 
