@@ -290,7 +290,8 @@ DEFAULT_PLAN = PlanConfig()
 class CompletionConfig(_Config):
     """Stage 3 motion completion (paper §3.4 and supplement): Path Refiner + Motion Synthesizer.
 
-    Each planned path is split into pieces of about `piece_length_m`; every split point gets an
+    Each planned path is split into equal pieces of at most `piece_length_m` (the piece next to a sit / lie /
+    squat anchor covers its connector, at least `transition_piece_m`); every split point gets an
     intermediate "walk" anchor; each piece is completed in `frames` (M) frames by the networks.
     """
 
@@ -368,8 +369,9 @@ class MotionOptimConfig(_Config):
     """Motion optimisation after completion (supplement; Wang et al. 2021): Adam on the whole sequence.
 
     Terms (`scenemotion.optimize.losses`): stance feet on the ground and not sliding, scene penetration
-    (SDF; the floor as a half-space), support (some vertex near a surface in every frame), smoothness (second differences), fidelity to the synthesized
-    trajectory and pose, and the anchors (pinned by default, else the w_anchor term).
+    (SDF; the floor as a half-space), support (some vertex near a surface in every frame), smoothness (second
+    differences), jump (no vertex faster than the input or `max_vertex_move_m` per frame), fidelity to the
+    synthesized trajectory and pose, and the anchors (pinned by default, else the w_anchor term).
     """
 
     iterations: int = 100  #: paper: 100 (80 was faster but moved one sequence's worst frame more: docs/performance.md, "Throughput")
@@ -381,7 +383,7 @@ class MotionOptimConfig(_Config):
     support_margin_m: float = 0.02  #: a frame whose nearest vertex is this close to a surface is supported
     w_smooth: float = 1.0
     w_jump: float = 100.0  #: m² per frame, summed over vertices: a vertex moving more than `max_vertex_move_m` per frame
-    max_vertex_move_m: float = 0.08  #: ... beyond its input's move (the issue's limit is 0.1 m; the second planting follows)
+    max_vertex_move_m: float = 0.08  #: ... allowed: the larger of this and the vertex's move in the input (margin under 0.1 m)
     w_fidelity: float = 1.0
     w_anchor: float = 1000.0  #: with pin_anchors=False: a mean over the few anchor frames, holds them to ~1 mm
     w_pose_fidelity: float = 0.1  #: keeps the pose code near the synthesized one
@@ -396,7 +398,7 @@ class MotionOptimConfig(_Config):
     pin_anchors: bool = True  #: anchor frames keep their input exactly (else only the w_anchor term holds them)
     anchor_taper_frames: int = 6  #: ... and the residual rises from 0 to full over this many frames either side
     plant: FootPlantConfig = FootPlantConfig()  #: planted feet before and after the Adam steps
-    replant_max_m: float = 0.02  #: the planting after the Adam steps moves no vertex further (else it fades out; 0: no cap)
+    replant_max_m: float = 0.02  #: the planting after the Adam steps fades out where it would move a vertex further (0: no cap)
 
     def __post_init__(self) -> None:
         if (self.iterations < 0 or not self.lr > 0 or self.penetration_vertex_stride < 1

@@ -173,9 +173,12 @@ def test_legs_rebuilt_next_to_an_anchor_frame_fade_into_the_anchor_without_a_jum
     _, v_in = _joints(body, pose, orient, transl)
     _, v_planted = _joints(body, planted.pose, planted.global_orient, planted.transl)
     _, v = _joints(body, out.pose, out.global_orient, out.transl)
-    assert np.abs(v_planted[anchor] - v_in[anchor]).max() > 0.05  # without the anchor the legs there differ
+    gap = np.abs(v_planted[anchor] - v_in[anchor]).max()
+    assert gap > 0.05  # without the anchor the rebuilt legs there lie this far from the input's
+    # no frame next to the anchor moves more than the rebuilt walk does anyway plus a share of that gap
+    # (kept exactly at the anchor and rebuilt the frame before, the legs jumped the whole gap in one frame)
     near = _moves(v)[anchor - 8:anchor + 8]
-    assert near.max() < 0.1 and near.max() < 1.5 * _moves(v_planted).max()
+    assert near.max() < _moves(v_planted)[anchor - 8:anchor + 8].max() + 0.25 * gap
 
 
 def test_a_fading_target_moves_the_ankle_a_few_centimetres_per_frame() -> None:

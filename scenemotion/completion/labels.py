@@ -15,7 +15,7 @@
 
 A path short enough to be one piece between two non-upright anchors gets both: its first half the
 getting-up label, its second half the getting-down one. Those pieces are the ones `split_points`
-shortens to `transition_piece_m`, the part of the path over which the network gets the body up or
+cuts to the anchor's connector (at least `transition_piece_m`), the part of the path over which the network gets the body up or
 down; the label says which piece synthesised the transition, not the frame where the pelvis crosses
 a height. The frame at which an anchor is reached keeps the anchor's own action.
 """

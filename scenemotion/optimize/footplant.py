@@ -2,7 +2,8 @@
 
 A network that completes motion between anchors averages over gait phases: its feet glide in small
 steps (docs/results.md, "Gait"). This pass keeps the synthesized pelvis, trunk and arms and rebuilds
-what the legs do wherever the body is on its feet (pelvis high enough, trunk upright):
+what the legs do wherever the body is on its feet (pelvis high enough, trunk upright, thighs pointing
+down — a body on a bed's edge is as high as a standing one):
 
 1. `on_feet_runs`: the stretches of frames whose feet belong on the floor.
 2. `schedule_run`: along each stretch, the distance the pelvis travels (turning on the spot counts
@@ -557,7 +558,7 @@ def plant_feet(body: BodyModel, ground: GroundHeight | FloorMaps | float, pose: 
     """The pass over one motion `(T, ...)` (module docstring). `targets`: reuse a schedule (the second pass
     after the optimiser holds the same footprints); by default one is made from this motion. The frames
     `anchor_frames` keep their input exactly (an interaction anchor is where Stage 1 put it); the pelvis bob
-    and drop fade out towards them over `ANCHOR_FADE_FRAMES`."""
+    and drop and the rebuilt legs fade out towards them over `ANCHOR_FADE_FRAMES`."""
     pose = np.asarray(pose, np.float64)
     orient = np.asarray(global_orient, np.float64)
     transl = np.asarray(transl, np.float64).copy()
@@ -623,7 +624,7 @@ def rate_limited(weight: np.ndarray, reach_m: np.ndarray, step_m: float) -> np.n
     return out
 
 
-#: frames over which the pelvis bob and drop fade out towards an anchor frame
+#: frames over which the pelvis bob and drop and the rebuilt legs fade out towards an anchor frame
 ANCHOR_FADE_FRAMES = 8
 
 

@@ -1,7 +1,8 @@
 """Loss terms of the motion optimisation after completion (supplement "Optimization", after Wang et al. 2021).
 
 Pure functions of tensors, used by `scenemotion.optimize.motion`: feet on the ground and not sliding
-while in stance, scene penetration, smoothness, fidelity to the synthesized motion and to the anchors;
+while in stance, scene penetration, support, smoothness, jump (vertex moves per frame), fidelity to the
+synthesized motion and to the anchors;
 plus the ground height under a point they read (the fast differentiable SDF, `GridSampleSDF`, lives in
 `geometry.sdf_torch` and is re-exported here).
 Every term returns one unweighted value per sequence, `(B,)`, for inputs batched as `(B, T, ...)`;

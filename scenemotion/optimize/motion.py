@@ -2,8 +2,8 @@
 Adam on per-frame residuals of pose code, 6D root orientation and pelvis position of the whole sequence.
 
 Last stage before export. Terms (`scenemotion.optimize.losses`): stance feet on the ground and not
-sliding, scene penetration (TorchSDF) of a vertex subset, smoothness, fidelity to the synthesized
-trajectory and pose, and the interaction anchors kept at their frames. Also the metrics the tests
+sliding, scene penetration (TorchSDF) of a vertex subset, support, smoothness, jump (no vertex thrown in
+one frame), fidelity to the synthesized trajectory and pose, and the interaction anchors kept at their frames. Also the metrics the tests
 and the populate report use (`foot_skate_m`, `penetration_stats`), computed without gradients.
 """
 
@@ -346,7 +346,8 @@ def optimize_sequence(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any,
                       enabled: bool = True) -> FinalMotion:
     """One sequence `(T, ...)` as numpy: planted feet (`footplant.plant_feet`, `config.plant`), then
     `optimize_motion` holding the planted feet, then the same footprints once more (the Adam steps move
-    feet by millimetres). The input unchanged when not `enabled`."""
+    feet by millimetres), faded out where that would move a vertex more than `config.replant_max_m`
+    (`small_correction`), then the settling. The input unchanged when not `enabled`."""
     as_np = lambda x: x.detach().numpy() if isinstance(x, Tensor) else np.asarray(x)  # noqa: E731
     if not enabled:
         return FinalMotion(as_np(transl), as_np(global_orient), as_np(pose), {}, {})
@@ -381,7 +382,8 @@ def small_correction(body: BodyModel, before: tuple[np.ndarray, ...], after: tup
                      max_m: float) -> tuple[np.ndarray, np.ndarray]:
     """`(pose, transl)` of `after` where it moves no vertex more than `max_m` from `before` (each a
     `(pose, global_orient, transl)` of one motion with the same root orientation), else blended back towards
-    `before` by `max_m` / that move (the weight smoothed in time: no new step).
+    `before` by `max_m` / that move (the weight minimum-filtered over ±3 frames, then Gaussian-smoothed, σ 2
+    frames: no new step; next to a faded stretch a frame can keep up to about 1.5 × `max_m`).
 
     The second planting after the Adam steps is there for the millimetres the steps moved the stance feet;
     where the steps moved the body out of furniture, pulling its legs back onto the footprints undid that
