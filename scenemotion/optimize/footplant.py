@@ -599,7 +599,7 @@ def plant_feet(body: BodyModel, ground: GroundHeight | FloorMaps | float, pose: 
     # towards an anchor frame the rebuilt legs fade back into the input's (exact at the anchor): a leg solved
     # next to an anchor kept exactly would otherwise jump in one frame (up to 0.3 m at a sit anchor's knee)
     pin = 1.0 - free
-    for j in np.nonzero(np.abs(solved - local).max(axis=(0, 2, 3)) > 0)[0]:  # the leg bones
+    for j in sorted({getattr(rig.legs[s], b) - 1 for s in SIDES for b in ("hip", "knee", "ankle")}):  # the leg bones
         solved[:, j] = _blend_rot(solved[:, j], local[:, j], pin)
     solved[pin >= 1.0] = local[pin >= 1.0]
     return PlantedMotion(rotmat_to_6d(solved).reshape(t, -1).astype(np.float32), orient.astype(np.float32),
@@ -628,10 +628,13 @@ def rate_limited(weight: np.ndarray, reach_m: np.ndarray, step_m: float) -> np.n
 ANCHOR_FADE_FRAMES = 8
 
 
-def anchor_pin(n_frames: int, anchor_frames: Any) -> np.ndarray:
-    """`(T,)` 1 at the anchor frames, falling linearly to 0 over `ANCHOR_FADE_FRAMES` on either side."""
+def anchor_pin(n_frames: int, anchor_frames: Any, fade: int = ANCHOR_FADE_FRAMES) -> np.ndarray:
+    """`(T,)` 1 at the anchor frames, falling linearly to 0 over `fade` frames on either side (`fade` 0: 1 at
+    the anchor frames only)."""
     frames = np.asarray(anchor_frames, np.int64).reshape(-1)
     if not len(frames):
         return np.zeros(n_frames)
     gap = np.abs(np.arange(n_frames)[:, None] - frames[None]).min(1)
-    return np.clip(1.0 - gap / ANCHOR_FADE_FRAMES, 0.0, 1.0)
+    if fade <= 0:
+        return (gap == 0).astype(np.float64)
+    return np.clip(1.0 - gap / fade, 0.0, 1.0)

@@ -3,8 +3,8 @@ Adam on per-frame residuals of pose code, 6D root orientation and pelvis positio
 
 Last stage before export. Terms (`scenemotion.optimize.losses`): stance feet on the ground and not
 sliding, scene penetration (TorchSDF) of a vertex subset, support, smoothness, jump (no vertex thrown in
-one frame), fidelity to the synthesized trajectory and pose, and the interaction anchors kept at their frames. Also the metrics the tests
-and the populate report use (`foot_skate_m`, `penetration_stats`), computed without gradients.
+one frame), fidelity to the synthesized trajectory and pose, and the interaction anchors kept at their
+frames. Also the metrics the tests and the populate report use (`foot_skate_m`, `penetration_stats`), computed without gradients.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from scenemotion.config import DEFAULT_MOTION_OPTIM, MotionOptimConfig
 from scenemotion.errors import BodyInputError, ConfigError
 from scenemotion.geometry.floor import FloorMaps
 from scenemotion.geometry.sdf_torch import TorchSDF
-from scenemotion.optimize.footplant import plant_feet
+from scenemotion.optimize.footplant import anchor_pin, plant_feet
 from scenemotion.optimize.losses import GridSampleSDF, GroundHeight, as_ground
 
 #: the loss terms, in the order of `MotionOptimResult.losses_before` (plus "total", the weighted sum)
@@ -143,8 +143,7 @@ class MotionObjective:
             centroid, lowest, verts0, joints0 = self._pose(pose0, orient0, transl0)
             self.acc0 = losses.joint_acceleration(joints0) if joints0.shape[1] >= 3 else None
             # a vertex may move as fast as in the input, or up to config.max_vertex_move_m per frame
-            self.allowed_move = (losses.vertex_moves(verts0).clamp_min(config.max_vertex_move_m)
-                                 if verts0.shape[1] >= 2 else None)
+            self.allowed_move = losses.vertex_moves(verts0).clamp_min(config.max_vertex_move_m)
             detected = losses.detect_stance(centroid, lowest, self.ground(centroid[..., :2]), self.fps,
                                             config.stance_speed_mps, config.stance_height_m)
             self.stance = detected if stance is None else stance.reshape(detected.shape).to(torch.bool)
@@ -193,8 +192,7 @@ class MotionObjective:
             "penetration": losses.penetration_loss(sdf, height, tolerance),
             "support": losses.support_loss(sdf, height, self.config.support_margin_m),
             "smooth": losses.smoothness_loss(joints, transl, pose, self.acc0),
-            "jump": (losses.jump_loss(verts, self.allowed_move) if self.allowed_move is not None
-                     else verts.new_zeros(verts.shape[0])),
+            "jump": losses.jump_loss(verts, self.allowed_move),
             "fidelity": losses.trajectory_fidelity_loss(transl, self.transl0, orient, self.orient0),
             "pose_fidelity": losses.pose_fidelity_loss(pose, self.pose0),
             "anchor": losses.anchor_loss(pose, orient, transl, self.pose0, self.orient0, self.transl0, self.anchors),
@@ -250,16 +248,8 @@ def smooth_in_time(x: Tensor, kernel: Tensor | None) -> Tensor:
 def anchor_taper(anchors: Tensor, frames: int) -> Tensor:
     """`(B, T)` float: 0 at the anchor frames of `anchors (B, T)` bool, rising linearly to 1 over `frames` on
     either side (1 everywhere for a sequence without anchors; `frames` 0: 0 at the anchors, 1 elsewhere)."""
-    b, t = anchors.shape
-    if frames <= 0:
-        return (~anchors).to(torch.float64)
-    idx = torch.arange(t, dtype=torch.float64)
-    gap = torch.full((b, t), float(frames), dtype=torch.float64)
-    for k in range(b):
-        at = idx[anchors[k]]
-        if len(at):
-            gap[k] = torch.minimum(gap[k], (idx[:, None] - at[None]).abs().amin(1))
-    return (gap / frames).clamp(0.0, 1.0)
+    rows = [1.0 - anchor_pin(anchors.shape[1], np.flatnonzero(row.cpu().numpy()), frames) for row in anchors]
+    return torch.as_tensor(np.stack(rows), dtype=torch.float64).reshape(anchors.shape)
 
 
 class ResidualMotion:
@@ -416,7 +406,7 @@ def settle_onto_support(body: BodyModel, sdf: Any, ground: Ground, pose: np.ndar
     Safe by construction: each vertex moves by less than its distance to the nearest surface, so none can
     enter the scene. The drops are the allowances smoothed in time (a Gaussian over ±`SETTLE_HALF_WINDOW`
     frames), capped by each frame's own allowance, zero at the anchor frames (kept exactly) and rising from
-    there over `taper_frames` (`anchor_taper`). Cheap: one forward pass without gradients."""
+    there over `taper_frames` (`footplant.anchor_pin`). Cheap: one forward pass without gradients."""
     t = len(transl)
     verts = body(torch.as_tensor(pose, dtype=body.dtype), torch.as_tensor(global_orient, dtype=body.dtype),
                  torch.as_tensor(transl, dtype=body.dtype)).vertices  # (T, V, 3)
@@ -430,9 +420,7 @@ def settle_onto_support(body: BodyModel, sdf: Any, ground: Ground, pose: np.ndar
     r = SETTLE_HALF_WINDOW
     taps = np.exp(-0.5 * (np.arange(-r, r + 1) / (r / 2)) ** 2)
     smooth = np.convolve(np.pad(drop, r, mode="edge"), taps / taps.sum(), mode="valid")
-    mask = np.zeros((1, t), bool)
-    mask[0, frames[(frames >= 0) & (frames < t)]] = True
-    ramp = anchor_taper(torch.as_tensor(mask), taper_frames)[0].numpy()  # no step next to an anchor kept exactly
+    ramp = 1.0 - anchor_pin(t, frames[(frames >= 0) & (frames < t)], taper_frames)  # no step next to an anchor
     out = np.array(transl, dtype=np.float32, copy=True)
     out[:, 2] -= (np.minimum(smooth, drop) * ramp).astype(np.float32)
     return out
