@@ -98,8 +98,11 @@ def optimise_worker(args: argparse.Namespace) -> None:
         f = optimize_sequence(body, TorchSDF(pre.sdf), pre.floor, z["pose"], z["global_orient"], z["transl"],
                               z["anchor_frames"], float(z["fps"]), DEFAULT_POPULATE.optim)
         seconds.append(time.perf_counter() - t)
+        labels, times = z["frame_actions"], getattr(f, "times", None)  # a retimed motion: the labels at its frames
+        if times is not None:
+            labels = labels[np.clip(np.rint(times).astype(np.int64), 0, len(labels) - 1)]
         np.savez(out / f"{i:03d}.npz", pose=f.pose, global_orient=f.global_orient, transl=f.transl,
-                 frame_actions=z["frame_actions"])
+                 frame_actions=labels)
     Path(args.result).write_text(json.dumps({"seconds": seconds}))
 
 

@@ -349,6 +349,7 @@ class FootPlantConfig(_Config):
     max_step_legs: float = 0.85
     move_m: float = 0.05  #: a foot whose position at the stretch's end is this far from its start steps
     blend_frames: int = 6  #: the correction fades in and out over this many frames where a stretch starts or ends mid-motion
+    lift_sunk_body: bool = True  #: a body whose flat foot is below the floor comes up (`footplant.pelvis_lift`), not its knees bent
 
     def __post_init__(self) -> None:
         shares = (self.flat_share, self.roll_share, self.swing_share)
@@ -386,7 +387,7 @@ class MotionOptimConfig(_Config):
     max_vertex_move_m: float = 0.08  #: ... allowed: the larger of this and the vertex's move in the input (margin under 0.1 m)
     w_fidelity: float = 1.0
     w_anchor: float = 1000.0  #: with pin_anchors=False: a mean over the few anchor frames, holds them to ~1 mm
-    w_pose_fidelity: float = 0.1  #: keeps the pose code near the synthesized one
+    w_pose_fidelity: float = 10.0  #: keeps the pose code near the synthesized one (0.1 let bones no term reads drift: FD 1.05 vs 0.99)
     stance_speed_mps: float = 0.25  #: a foot slower than this (before optimisation) is in stance
     stance_height_m: float = 0.05  #: ... and at most this far above the floor
     penetration_vertex_stride: int = 4  #: every n-th body vertex (plus the soles) enters the penetration term
@@ -399,15 +400,16 @@ class MotionOptimConfig(_Config):
     anchor_taper_frames: int = 6  #: ... and the residual rises from 0 to full over this many frames either side
     plant: FootPlantConfig = FootPlantConfig()  #: planted feet before and after the Adam steps
     replant_max_m: float = 0.02  #: the planting after the Adam steps fades out where it would move a vertex further (0: no cap)
+    retime_max_move_m: float = 0.1  #: last, stretches where a vertex moves further in a frame get more frames (`optimize.retime`; 0: off)
 
     def __post_init__(self) -> None:
         if (self.iterations < 0 or not self.lr > 0 or self.penetration_vertex_stride < 1
                 or self.penetration_contact_tolerance_m < 0 or self.stance_speed_mps < 0
                 or self.residual_sigma_frames < 0 or self.scene_vertices_per_frame < 0 or self.active_refresh_steps < 1
-                or self.settle_margin_m < 0 or self.anchor_taper_frames < 0):
+                or self.settle_margin_m < 0 or self.anchor_taper_frames < 0 or self.retime_max_move_m < 0):
             raise ConfigError("MotionOptimConfig: iterations >= 0, lr > 0, penetration_vertex_stride >= 1, "
                               "penetration_contact_tolerance_m, stance_speed_mps, residual_sigma_frames, "
-                              "scene_vertices_per_frame, settle_margin_m, anchor_taper_frames >= 0, "
+                              "scene_vertices_per_frame, settle_margin_m, anchor_taper_frames, retime_max_move_m >= 0, "
                               "active_refresh_steps >= 1")
 
 

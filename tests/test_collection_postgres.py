@@ -4,7 +4,8 @@ deployment's database, not the SQLite file of the other tests), on a Dask LocalC
 Every room finishes, Prefect's flow and task runs are rows of that PostgreSQL database (queried directly,
 after the server that wrote them has stopped), and the rerun finds every room finished in the stores and
 submits none of them.
-Skipped only where PostgreSQL cannot run (`tests/postgres.py`).
+Skipped only where PostgreSQL cannot run (`tests/postgres.py`). Marked slow (about 75 s: 20 rooms, a server,
+a database and a cluster started); CI runs it with `make test-slow`.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from postgres import postgres_available, postgres_server, query
 from scenemotion.datasets.rooms import make_room
 
 flows_collection = pytest.importorskip("flows.collection")
+
+pytestmark = pytest.mark.slow
 
 KINDS = ("office", "dining", "bedroom", "living")
 SEEDS = range(300, 320)

@@ -193,3 +193,65 @@ def test_a_fading_target_moves_the_ankle_a_few_centimetres_per_frame() -> None:
     assert np.abs(np.diff(out[:, 0])).max() <= 0.04 / 0.5 + 1e-12
     assert out[30, 0] == 1.0 and out[12, 0] < 0.5  # the middle keeps its full weight; the ends fade
     np.testing.assert_array_equal(out[:, 1], weight[:, 1])
+
+
+def _knee_bend_deg(joints: np.ndarray, leg) -> np.ndarray:
+    thigh, shin = joints[:, leg.knee] - joints[:, leg.hip], joints[:, leg.ankle] - joints[:, leg.knee]
+    cos = (thigh * shin).sum(1) / np.linalg.norm(thigh, axis=1) / np.linalg.norm(shin, axis=1)
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def test_a_body_sunk_into_the_floor_comes_up_instead_of_bending_its_knees(body) -> None:
+    """The completion network's rising and walking bodies often have their feet 5–18 cm into the floor;
+    planting them on it used to bend the knees 20–40° more than the network's."""
+    pose, orient, transl = _gliding_walk(body, seconds=6.0, speed=0.5)
+    sunk = transl.copy()
+    time = np.arange(len(sunk)) / FPS
+    sunk[:, 2] -= 0.08 * np.clip(np.minimum(time - 2.2, 3.8 - time) / 0.3, 0.0, 1.0)  # 8 cm down from 2.5 s to 3.5 s
+    rig = leg_rig(body)
+    middle = (time > 2.6) & (time < 3.4)  # mid-walk, away from setting off and stopping
+    upright = plant_feet(body, 0.0, pose, orient, transl, FPS)  # the same walk not sunk
+    joints, _ = _joints(body, upright.pose, upright.global_orient, upright.transl)
+    flat = upright.stance[middle]
+    normal = np.median(np.concatenate([_knee_bend_deg(joints, rig.legs[s])[middle][flat[:, f]]
+                                       for f, s in enumerate(("left", "right"))]))
+    bends = {}
+    for lift in (True, False):
+        cfg = DEFAULT_FOOT_PLANT.replace(lift_sunk_body=lift)
+        planted = plant_feet(body, 0.0, pose, orient, sunk, FPS, cfg)
+        joints, verts = _joints(body, planted.pose, planted.global_orient, planted.transl)
+        flat = planted.stance[middle]
+        bends[lift] = np.concatenate([_knee_bend_deg(joints, rig.legs[s])[middle][flat[:, f]]
+                                      for f, s in enumerate(("left", "right"))])
+        assert verts[middle][:, :, 2].min() > -0.01  # either way the feet are on the floor, not in it
+        if lift:  # the body rose by what it had sunk: its pelvis is where the walk not sunk has it
+            assert np.abs(planted.transl[middle, 2] - upright.transl[middle, 2]).max() < 0.015
+    assert np.median(bends[True]) < normal + 3.0  # the stance knees bend as in the walk not sunk ...
+    assert np.median(bends[False]) > normal + 15.0  # ... not as they did, reaching down to the floor
+
+
+@pytest.mark.parametrize("speed", [0.5, 0.8])
+def test_setting_off_and_stopping_keep_the_pelvis_as_high_as_walking_does(body, speed: float) -> None:
+    """The foot left standing at the start used to be held until it was a whole step further behind than
+    in walking, and a stopping foot landed on its end footprint up to 0.7 m ahead of the pelvis: the pelvis
+    came down 10–15 cm to reach them, twice what it does mid-walk."""
+    pose, orient, transl = _gliding_walk(body, seconds=5.0, speed=speed)
+    planted = plant_feet(body, 0.0, pose, orient, transl, FPS)
+    drop = transl[:, 2] - planted.transl[:, 2]
+    time = np.arange(len(drop)) / FPS
+    walking = drop[(time > 1.5) & (time < 3.5)].max()
+    assert drop[time <= 1.5].max() <= walking + 0.01
+    assert drop[time >= 3.5].max() <= walking + 0.01
+    assert walking < 0.09
+
+
+def test_the_pelvis_is_lowest_when_a_foot_lands(body, walk) -> None:
+    """The pelvis bob is phased to the steps: down at double support, just after a foot lands, up over the
+    single stance leg (with the steps led, the bob kept its old phase and was up at double support)."""
+    _, planted = walk
+    bob, flat = planted.targets.bob, planted.stance
+    landings = [t for f in range(2) for t in np.flatnonzero(flat[1:, f] & ~flat[:-1, f]) + 1
+                if np.abs(bob[t - 10:t + 10]).max() > 0.5 * DEFAULT_FOOT_PLANT.pelvis_bob_m]  # mid-walk ones
+    assert len(landings) >= 3
+    after_landing = np.mean([bob[t:t + 5].mean() for t in landings])
+    assert after_landing < -0.25 * DEFAULT_FOOT_PLANT.pelvis_bob_m

@@ -17,6 +17,7 @@ from scenemotion.body.base import posed_body
 from scenemotion.body.pose_code import sixd_to_rotmat
 from scenemotion.completion.checkpoints import save_completion
 from scenemotion.completion.clips import build_clips
+from scenemotion.completion.root_rotation import MAX_ROOT_TURN_DEG, turn_angles
 from scenemotion.completion.train import train_model
 from scenemotion.config import DEFAULT_POPULATE, CompletionTrainConfig
 from scenemotion.errors import UnknownActionError
@@ -222,6 +223,24 @@ def test_no_joint_jumps_more_than_20_cm_between_frames(shipped) -> None:
     z = _npz(shipped.samples[0].folder)
     assert np.linalg.norm(np.diff(z["joints"], axis=0), axis=-1).max() < 0.2
     np.testing.assert_allclose(z["transl"][z["anchor_frames"]], shipped.samples[0].anchors.transl[0], atol=2e-3)
+
+
+def test_no_vertex_moves_more_than_10_cm_between_frames_and_labels_follow_the_retimed_frames(shipped) -> None:
+    for sample in shipped.samples:
+        z = _npz(sample.folder)
+        v = sample.vertices
+        assert np.linalg.norm(np.diff(v, axis=0), axis=-1).max() <= DEFAULT_POPULATE.optim.retime_max_move_m + 1e-3
+        assert len(z["frame_actions"]) == len(z["transl"]) == len(v) == sample.completed.n_frames
+        np.testing.assert_array_equal(z["frame_actions"][z["anchor_frames"]], list(sample.anchors.actions))
+
+
+def test_no_root_spins_faster_than_a_person_turns(shipped) -> None:
+    """Lying down and getting up included: the completed and the final root turn at most
+    `MAX_ROOT_TURN_DEG` a frame (the heading of a body on its side is ill-defined; split and smoothed apart,
+    the root spun 140° in three frames)."""
+    for sample in shipped.samples:
+        for orient in (sample.completed.global_orient, _npz(sample.folder)["global_orient"]):
+            assert np.degrees(turn_angles(np.asarray(orient, np.float64))).max() <= MAX_ROOT_TURN_DEG + 0.5
 
 
 def test_optimisation_lowers_penetration_and_foot_skating(shipped) -> None:

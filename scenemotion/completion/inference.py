@@ -27,14 +27,14 @@ from scenemotion.completion.context import SceneSurface, piece_center
 from scenemotion.completion.frames import (
     LocalFrame,
     local_frame,
+    orient_to_world,
     points_to_local,
     points_to_world,
-    wrap_angle,
     yaw_to_local,
-    yaw_to_world,
 )
 from scenemotion.completion.labels import UPRIGHT_ACTIONS, path_labels
 from scenemotion.completion.model import CompletionCondition, MotionCompletion
+from scenemotion.completion.root_rotation import geodesic_ramp, limit_root_turn
 from scenemotion.config import DEFAULT_COMPLETION, CompletionConfig
 from scenemotion.errors import ConfigError
 from scenemotion.geometry.preprocessed import PreprocessedScene
@@ -230,8 +230,7 @@ class PieceMotion:
     """Completed pieces in the world frame: (B, M, ...) arrays."""
 
     transl: np.ndarray  #: (B, M, 3)
-    yaw: np.ndarray  #: (B, M) unwrapped
-    canonical: np.ndarray  #: (B, M, 6)
+    orient: np.ndarray  #: (B, M, 6) root orientation, world (`root_rotation`: never split into heading + rest)
     pose: np.ndarray  #: (B, M, D)
 
 
@@ -247,7 +246,9 @@ def complete_pieces(pieces: Sequence[Piece], model: MotionCompletion | None, sur
         z = (1 - s[..., 0]) * start("transl")[..., 2] + s[..., 0] * end("transl")[..., 2]
         transl = np.concatenate([np.stack([pc.path_xy for pc in pieces]), z[..., None]], -1)
         yaw = np.stack([pc.path_yaw for pc in pieces])
-        canonical = (1 - s) * start("canonical") + s * end("canonical")
+        canonical = orthonormal_6d((1 - s) * start("canonical") + s * end("canonical"))
+        orient = with_heading(torch.as_tensor(canonical.reshape(-1, 6)), torch.as_tensor(yaw.reshape(-1))).numpy()
+        orient = orient.reshape(len(pieces), m, 6)
         pose = (1 - s) * start("pose") + s * end("pose")
     else:
         if model is None or surface is None:
@@ -255,24 +256,23 @@ def complete_pieces(pieces: Sequence[Piece], model: MotionCompletion | None, sur
         cond = conditions(pieces, frames, surface, config, generator)
         with torch.no_grad():
             out = model.sample(cond, generator, path_refiner=(method == "ours"))
-        t_local, y_local = out.transl.numpy().astype(np.float64), out.yaw.numpy().astype(np.float64)
+        t_local, o_local = out.transl.numpy().astype(np.float64), out.global_orient().numpy().astype(np.float64)
         transl = np.stack([points_to_world(fr, t_local[b]) for b, fr in enumerate(frames)])
-        yaw = np.stack([yaw_to_world(fr, y_local[b]) for b, fr in enumerate(frames)])
-        canonical = out.canonical_orient.numpy().astype(np.float64)
+        orient = np.stack([limit_root_turn(orient_to_world(fr, o_local[b])) for b, fr in enumerate(frames)])
         pose = out.pose.numpy().astype(np.float64)
         # the decoders emit one token per `patch` frames; a moving average over exactly that many frames
         # removes the period-`patch` stutter at token boundaries (the ends are re-pinned afterwards)
         size = int(getattr(model, "patch", 1))
         if size > 1:
-            yaw = np.unwrap(yaw, axis=1)
-            transl, yaw, canonical, pose = (ndimage.uniform_filter1d(x, size=size, axis=1, mode="nearest")
-                                            for x in (transl, yaw, canonical, pose))
-    return PieceMotion(transl, np.unwrap(yaw, axis=1), canonical, pose)
+            transl, orient, pose = (ndimage.uniform_filter1d(x, size=size, axis=1, mode="nearest")
+                                    for x in (transl, orient, pose))
+    return PieceMotion(transl, orthonormal_6d(orient), pose)
 
 
 def pin_to_states(motion: PieceMotion, pieces: Sequence[Piece]) -> PieceMotion:
     """Add to each piece the linear ramp of residuals that makes frame 0 its start state and frame M−1 its
-    end state exactly (the networks get close; the joins must be exact)."""
+    end state exactly (the networks get close; the joins must be exact); the root's residual rotations
+    fade by angle (`root_rotation.geodesic_ramp`)."""
     m = motion.transl.shape[1]
     s = np.linspace(0.0, 1.0, m)[None, :, None]
 
@@ -281,12 +281,16 @@ def pin_to_states(motion: PieceMotion, pieces: Sequence[Piece]) -> PieceMotion:
 
     get = lambda which, name: np.stack([np.asarray(getattr(getattr(pc, which), name), float) for pc in pieces])  # noqa: E731
     transl = ramp(motion.transl, get("start", "transl"), get("end", "transl"))
-    y0 = motion.yaw[:, 0] + wrap_angle(get("start", "yaw") - motion.yaw[:, 0])
-    y1 = motion.yaw[:, -1] + wrap_angle(get("end", "yaw") - motion.yaw[:, -1])
-    yaw = ramp(motion.yaw[..., None], y0[:, None], y1[:, None])[..., 0]
-    canonical = ramp(motion.canonical, get("start", "canonical"), get("end", "canonical"))
+    orient = geodesic_ramp(motion.orient, np.stack([state_orient(pc.start) for pc in pieces]),
+                           np.stack([state_orient(pc.end) for pc in pieces]))
     pose = ramp(motion.pose, get("start", "pose"), get("end", "pose"))
-    return PieceMotion(transl, yaw, canonical, pose)
+    return PieceMotion(transl, orient, pose)
+
+
+def state_orient(state: AnchorState) -> np.ndarray:
+    """(6,) world root orientation Rz(yaw) · R_canonical of an anchor state."""
+    return with_heading(torch.as_tensor(state.canonical[None], dtype=torch.float64),
+                        torch.as_tensor([state.yaw], dtype=torch.float64)).numpy()[0]
 
 
 def blend_seams(x: np.ndarray, seams: np.ndarray, half_width: int) -> np.ndarray:
@@ -346,7 +350,7 @@ def complete_sequence(scene: PreprocessedScene, anchors: Sequence[AnchorState], 
         done = pin_to_states(complete_pieces(flat, model, surface, config, method, gen), flat)
 
     def hold(a: AnchorState, n: int) -> list[np.ndarray]:
-        return [np.repeat(a.transl[None], n, 0), np.full(n, a.yaw), np.repeat(a.canonical[None].astype(float), n, 0),
+        return [np.repeat(a.transl[None], n, 0), np.repeat(state_orient(a)[None], n, 0),
                 np.repeat(a.pose[None].astype(float), n, 0)]
 
     chunks: list[list[np.ndarray]] = [hold(anchors[0], h + 1)]
@@ -358,7 +362,7 @@ def complete_sequence(scene: PreprocessedScene, anchors: Sequence[AnchorState], 
                                    config.intermediate_action)
         for j in range(len(pieces)):
             sl = slice(1, None)  # frame 0 repeats the previous frame (the same state)
-            chunks.append([done.transl[b, sl], done.yaw[b, sl], done.canonical[b, sl], done.pose[b, sl]])
+            chunks.append([done.transl[b, sl], done.orient[b, sl], done.pose[b, sl]])
             labels.append(piece_labels[j])
             if j > 0:
                 seams.append(t - 1)
@@ -369,10 +373,9 @@ def complete_sequence(scene: PreprocessedScene, anchors: Sequence[AnchorState], 
         labels.append(np.full(h, anchors[i + 1].action, dtype=object))
         interaction_seams.append(t - 1)
         t += h
-    transl, yaw, canonical, pose = (np.concatenate([c[k] for c in chunks]) for k in range(4))
+    transl, orient, pose = (np.concatenate([c[k] for c in chunks]) for k in range(3))
     frame_actions = np.concatenate(labels).astype(str)
     frame_actions[anchor_frames] = [a.action for a in anchors]  # the frame where an anchor is reached is that anchor
-    yaw = np.unwrap(yaw)
     seams_a = np.asarray(seams, int)
     w = config.seam_blend_frames
     # joins between pieces and the starts / stops at interaction anchors are blended alike; the anchor
@@ -380,15 +383,12 @@ def complete_sequence(scene: PreprocessedScene, anchors: Sequence[AnchorState], 
     joins = np.asarray(sorted({*seams, *anchor_frames[1:], *(f + 1 for f in anchor_frames[:-1])}), int)
     joins = joins[(joins > 0) & (joins < len(transl) - 1)]
     frames_a = np.asarray(anchor_frames, int)
-    transl, yaw, canonical, pose = (blend_seams(x, joins, w) for x in (transl, yaw[:, None], canonical, pose))
-    # yaw is unwrapped along the sequence: each anchor's yaw is taken on the branch of its frame
-    yaw_targets = yaw[frames_a, 0] + wrap_angle(np.array([a.yaw for a in anchors]) - yaw[frames_a, 0])
+    transl, orient, pose = (blend_seams(x, joins, w) for x in (transl, orient, pose))
     transl = pin_frames(transl, frames_a, np.stack([a.transl for a in anchors]), w)
-    yaw = pin_frames(yaw, frames_a, yaw_targets[:, None], w)[:, 0]
-    canonical = pin_frames(canonical, frames_a, np.stack([a.canonical for a in anchors]).astype(float), w)
+    orient = pin_frames(orient, frames_a, np.stack([state_orient(a) for a in anchors]), w)
     pose = pin_frames(pose, frames_a, np.stack([a.pose for a in anchors]).astype(float), w)
-    canonical, pose = orthonormal_6d(canonical), orthonormal_6d(pose)
-    orient = with_heading(torch.as_tensor(canonical, dtype=torch.float32), torch.as_tensor(yaw, dtype=torch.float32))
-    return CompletedMotion(transl=transl.astype(np.float32), global_orient=orient.numpy(), pose=pose.astype(np.float32),
+    orient, pose = orthonormal_6d(orient), orthonormal_6d(pose)
+    return CompletedMotion(transl=transl.astype(np.float32), global_orient=orient.astype(np.float32),
+                           pose=pose.astype(np.float32),
                            frame_actions=frame_actions, anchor_frames=np.asarray(anchor_frames),
                            seam_frames=seams_a, pieces=len(flat), fps=config.fps)

@@ -157,6 +157,8 @@ def _method_on_pair(room: LoadedRoom, settings: EvalSettings, timer: StageTimer,
         final = optimize_sequence(body, room.sdf, room.scene.floor, done.pose, done.global_orient, done.transl,
                                   done.anchor_frames, done.fps, cfg.optim, enabled=cfg.optimize)
         timer.add("optimisation", t, 1, "motion")
+        if final.times is not None:  # retimed: the stance feet at its frames
+            stance = stance[np.clip(np.rint(final.times).astype(np.int64), 0, len(stance) - 1)]
         jo, vo = posed_body(body, final.pose, final.global_orient, final.transl)
         joints["w"].append(resample_frames(jo, settings.apd_frames))
         cells[method, "w/sub"].add_features(frame_features(final.pose, final.global_orient, final.transl,

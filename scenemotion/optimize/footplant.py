@@ -10,8 +10,10 @@ down — a body on a bed's edge is as high as a standing one):
    `turn_radius_m` per radian) is cut into steps of Alexander's length for the walking speed. Per foot
    and gait cycle: flat (ankle still on its footprint), roll (heel up about the toes), swing (to the
    next footprint, lifted by `swing_height_m`). Footprints lie beside the pelvis path at mid-flat; the
-   first and last of each foot are where the foot already is, so anchors keep their feet.
-3. `solve_legs`: the pelvis drops where a leg could not reach its footprint, then per frame and leg the
+   first and last of each foot are where the foot already is, so anchors keep their feet; `step_plan`
+   times the steps so that setting off and stopping keep the feet as near the pelvis as walking does.
+3. `solve_legs`: a body sunk into the floor comes up (`pelvis_lift`), the pelvis drops where a leg could
+   not reach its footprint, then per frame and leg the
    knee bends to the hip–ankle distance (law of cosines, in the knee's own plane), the leg turns about
    the hip onto the target and the foot takes its footprint's orientation. Only the hip, knee and ankle
    bones change.
@@ -40,7 +42,8 @@ SIDES = ("left", "right")
 PATH_SIGMA_FRAMES = 4.0  #: the pelvis path is smoothed by this before footprints are laid beside it
 DOWN_M = 0.04  #: a foot whose ankle is at most this above its standing height is down on the floor
 REACH_FADE = (1.0, 1.05)  #: off the upright frames, a foot fades out between these shares of the leg's reach
-UPRIGHT_REACH_FADE = (1.02, 1.1)  #: ... and on them, after the pelvis came down as far as it may
+UPRIGHT_REACH_FADE = (1.02, 1.1)
+LIFT_STEP_M = 0.015  #: the most a sunk body's lift (`pelvis_lift`) changes from one frame to the next  #: ... and on them, after the pelvis came down as far as it may
 FOOT_CLEAR_M = 0.01  #: a footprint's sole, ankle and shin points must be this far from the scene ...
 FOOTPRINT_SEARCH_M = 0.4  #: ... else it moves to the nearest such point within this
 SET_OFF_STEPS = 0.02  #: the body sets off once it has gone this share of a step (the smoothed path creeps before)
@@ -305,16 +308,25 @@ def schedule_run(rig: Rig, ground: Ground, pelvis: np.ndarray, yaw: np.ndarray, 
 
     still_until = float(max(int(np.searchsorted(phase, SET_OFF_STEPS)) - 1, 0))  # the body sets off after this frame
 
+    # past the end of the travel a step's phase runs on at the pace of the last step, into the frames where
+    # the body stands (a stop's closing step)
+    moving = np.flatnonzero(np.diff(phase) > 0)
+    stop_frame = float(moving[-1] + 1) if len(moving) else float(n - 1)
+    end_pace = stop_frame - float(np.interp(max(float(phase[-1]) - 1.0, 0.0), phase, frames)) if len(moving) else 1.0
+
     def frame_at(p: float) -> float:
-        return float(np.interp(p, phase, frames)) if p > 0 else still_until
+        if p <= 0:
+            return still_until
+        if p > phase[-1]:
+            return min(stop_frame + (p - float(phase[-1])) * max(end_pace, 1.0), float(n - 1))
+        return float(np.interp(p, phase, frames))
 
     def pelvis_at(p: float) -> tuple[np.ndarray, float]:
         f = int(round(frame_at(min(max(p, 0.0), float(phase[-1])))))
         return xy[min(f, n - 1)], float(yaw[min(f, n - 1)])
 
     first = first_foot(xy, phase, start, moves, n_steps)
-    feet = [(first + i) % 2 for i in range(n_steps)]
-    last_of = {f: max((i for i, g in enumerate(feet) if g == f), default=-1) for f in (0, 1)}
+    steps = step_plan([(first + i) % 2 for i in range(n_steps)], xy, phase, end, config)
     out_ankle = ankle.copy()
     out_rot = np.repeat(np.eye(3)[None, None], n, 0).repeat(2, 1)
     flat = np.zeros((n, 2), bool)
@@ -326,13 +338,11 @@ def schedule_run(rig: Rig, ground: Ground, pelvis: np.ndarray, yaw: np.ndarray, 
         foot = rig.legs[side]
         prints = [(start[f][:2], float(foot_yaw[held[f][0], f]))]
         events = []  # (roll start, swing start, landing) in frames, per step of this foot
-        for i, g in enumerate(feet):
+        for g, lift, land, to_end in steps:
             if g != f:
                 continue
-            centre = i + 0.5
-            lift, land = centre - config.swing_share, centre + config.swing_share
             events.append((frame_at(lift - 2 * config.roll_share), frame_at(lift), frame_at(land)))
-            if i == last_of[f]:
+            if to_end:
                 prints.append((end[f][:2], float(foot_yaw[held[f][1], f])))
             else:
                 p_xy, p_yaw = pelvis_at(land + config.flat_share)
@@ -371,11 +381,52 @@ def schedule_run(rig: Rig, ground: Ground, pelvis: np.ndarray, yaw: np.ndarray, 
         lo, hi = held[f]
         flat[lo:hi + 1, f] = kind[lo:hi + 1] == 0
         weight[:, f] = _window(n, lo, hi, config.blend_frames)
-    # the pelvis rises over each stance leg and falls at double support, as far as the step is long
+    # the pelvis rises over each stance leg and falls at double support (centred a step's lead before each
+    # whole phase), as far as the step is long
     window = ndimage.gaussian_filter1d(stepping.astype(float), 3.0, mode="nearest")
-    bob = -0.5 * config.pelvis_bob_m * np.cos(2 * np.pi * phase) * window * np.concatenate([step_m[:1], step_m]) \
-        / (REFERENCE_STEP_LEGS * leg)
+    bob = -0.5 * config.pelvis_bob_m * np.cos(2 * np.pi * (phase + step_lead(config))) * window \
+        * np.concatenate([step_m[:1], step_m]) / (REFERENCE_STEP_LEGS * leg)
     return out_ankle, out_rot, flat, weight, bob
+
+
+def step_lead(config: FootPlantConfig) -> float:
+    """How far (in steps) every step is led: the foot left standing at the start leaves as far behind the
+    pelvis as in steady walking (`step_plan`)."""
+    return max(config.flat_share + config.swing_share - 0.5, 0.0)
+
+
+def step_plan(feet: list[int], xy: np.ndarray, phase: np.ndarray, end: list[np.ndarray],
+              config: FootPlantConfig) -> list[tuple[int, float, float, bool]]:
+    """The steps of a stretch as (foot, lift phase, landing phase, lands on the foot's end footprint), phases
+    in steps of the pelvis's travel, in order.
+
+    Steady walking: a foot lands `flat_share` of a step ahead of the pelvis (mid-flat) and leaves
+    1 − `flat_share` behind it. Every step is led by `flat_share + swing_share − 0.5` of a step, so the foot
+    left standing at the start leaves no further behind than that (without the lead a whole step further:
+    the pelvis came down up to 15 cm to reach it). A foot's last step lands on its end footprint (beside
+    the pelvis where the body stops) only if the pelvis is then at most `flat_share` of a step from it;
+    else that step lands as any other and the foot closes up after the other's last landing, into the
+    frames the body stands (it landed up to 0.7 m ahead of the pelvis: the pelvis came down 10–15 cm)."""
+    lead = step_lead(config)
+    plan = []
+    for i, f in enumerate(feet):
+        lift = i + 0.5 - lead - config.swing_share
+        plan.append([f, lift, lift + 2.0 * config.swing_share, False])
+    closing = []
+    for f in (0, 1):
+        mine = [k for k, st in enumerate(plan) if st[0] == f]
+        if not mine:
+            continue
+        last = plan[mine[-1]]
+        arrive = float(phase[int(np.argmin(np.linalg.norm(xy - end[f][:2], axis=1)))])
+        if last[2] >= arrive - config.flat_share - 1e-9:
+            last[3] = True
+        else:
+            closing.append(f)
+    for f in closing:  # after every other step, in the order of the feet's last steps
+        lift = max(st[2] for st in plan)
+        plan.append([f, lift, lift + 2.0 * config.swing_share, True])
+    return [(int(f), float(a), float(b), bool(e)) for f, a, b, e in plan]
 
 
 def _travel_direction(xy: np.ndarray, phase: np.ndarray, at_start: bool) -> np.ndarray:
@@ -468,6 +519,24 @@ def pelvis_drop(rig: Rig, hips: np.ndarray, ankle: np.ndarray, weight: np.ndarra
                                                        0.0, max_drop_m))
     held = ndimage.maximum_filter1d(need, 5, mode="nearest")
     return ndimage.gaussian_filter1d(held, 2.0, mode="nearest")
+
+
+def pelvis_lift(rig: Rig, pos: np.ndarray, targets: FootTargets, max_lift_m: float = 0.15) -> np.ndarray:
+    """`(T,)` how far the pelvis must come up so that no foot flat on its footprint has its synthesized ankle
+    `pos (T, J, 3)` below the footprint's: the synthesized legs are kept and the sunk body raised. (A body
+    rising from a seat or walking with its feet 5–18 cm into the floor had its knees bent 20–40° more to
+    reach the floor; the corpus' knees are as straight as the synthesized ones.) It changes by at most
+    `LIFT_STEP_M` a frame (a cone around each frame's need, then a Gaussian)."""
+    need = np.zeros(len(pos))
+    for f, side in enumerate(SIDES):
+        below = targets.ankle[:, f, 2] - pos[:, rig.legs[side].ankle, 2]
+        need = np.maximum(need, np.where(targets.flat[:, f], np.clip(below, 0.0, max_lift_m), 0.0))
+    # the body comes up (and goes down) at most LIFT_STEP_M a frame, starting early enough to be up in time
+    for t in range(1, len(need)):
+        need[t] = max(need[t], need[t - 1] - LIFT_STEP_M)
+    for t in range(len(need) - 2, -1, -1):
+        need[t] = max(need[t], need[t + 1] - LIFT_STEP_M)
+    return ndimage.gaussian_filter1d(need, 2.0, mode="nearest")
 
 
 def reach_weight(rig: Rig, hips: np.ndarray, targets: FootTargets) -> np.ndarray:
@@ -579,8 +648,9 @@ def plant_feet(body: BodyModel, ground: GroundHeight | FloorMaps | float, pose: 
         targets = foot_targets(rig, ground_np, rot, pos, fps, config, clearance)
     free = 1.0 - anchor_pin(t, anchor_frames)  # 0 at the anchor frames
     bob = targets.bob * free
+    lift = pelvis_lift(rig, pos, targets) * free if config.lift_sunk_body else np.zeros(t)
     pos = pos.copy()
-    pos[..., 2] += bob[:, None]
+    pos[..., 2] += (bob + lift)[:, None]
     hips = np.stack([pos[:, rig.legs[s].hip] for s in SIDES], 1)
     # the pelvis comes down for the targets it can then reach; a target out of reach even so fades out, and
     # the drop is taken again without it
@@ -590,7 +660,7 @@ def plant_feet(body: BodyModel, ground: GroundHeight | FloorMaps | float, pose: 
         lowered = hips.copy()
         lowered[..., 2] -= drop[:, None]
         weight = reach_weight(rig, lowered, targets)
-    transl[:, 2] += bob - drop
+    transl[:, 2] += bob + lift - drop
     pos[..., 2] -= drop[:, None]
     reach = np.stack([np.linalg.norm(targets.ankle[:, f] - pos[:, rig.legs[s].ankle], axis=-1)
                       for f, s in enumerate(SIDES)], 1)

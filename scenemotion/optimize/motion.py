@@ -28,6 +28,7 @@ from scenemotion.geometry.floor import FloorMaps
 from scenemotion.geometry.sdf_torch import TorchSDF
 from scenemotion.optimize.footplant import anchor_pin, plant_feet
 from scenemotion.optimize.losses import GridSampleSDF, GroundHeight, as_ground
+from scenemotion.optimize.retime import retime
 
 #: the loss terms, in the order of `MotionOptimResult.losses_before` (plus "total", the weighted sum)
 TERMS: tuple[str, ...] = ("foot_contact", "foot_skate", "penetration", "support", "smooth", "jump", "fidelity",
@@ -329,6 +330,8 @@ class FinalMotion:
     pose: np.ndarray  #: (T, D)
     losses_before: dict[str, float]  #: empty when not optimised
     losses_after: dict[str, float]
+    #: (T',) the input frame (fractional) each frame was taken at when `retime` slowed the motion down, else None
+    times: np.ndarray | None = None
 
 
 def optimize_sequence(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, global_orient: Any, transl: Any,
@@ -337,7 +340,9 @@ def optimize_sequence(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any,
     """One sequence `(T, ...)` as numpy: planted feet (`footplant.plant_feet`, `config.plant`), then
     `optimize_motion` holding the planted feet, then the same footprints once more (the Adam steps move
     feet by millimetres), faded out where that would move a vertex more than `config.replant_max_m`
-    (`small_correction`), then the settling. The input unchanged when not `enabled`."""
+    (`small_correction`), then the settling, then more frames where a vertex moves further than
+    `config.retime_max_move_m` in one (`retime`: `FinalMotion.times` says which input frame each frame is
+    taken at). The input unchanged when not `enabled`."""
     as_np = lambda x: x.detach().numpy() if isinstance(x, Tensor) else np.asarray(x)  # noqa: E731
     if not enabled:
         return FinalMotion(as_np(transl), as_np(global_orient), as_np(pose), {}, {})
@@ -350,7 +355,9 @@ def optimize_sequence(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any,
     planted = plant_feet(body, ground, as_np(pose), as_np(global_orient), as_np(transl), fps, config.plant,
                          clearance=clearance, anchor_frames=anchor_frames)
     if config.iterations == 0:
-        return FinalMotion(planted.transl, planted.global_orient, planted.pose, {}, {})
+        p, o, t, times = retime(body, planted.pose, planted.global_orient, planted.transl, anchor_frames,
+                                config.retime_max_move_m)
+        return FinalMotion(t, o, p, {}, {}, times)
     stance = planted.stance if planted.targets is not None else None
     res = optimize_motion(body, sdf, ground, planted.pose, planted.global_orient, planted.transl, anchor_frames, config,
                           fps, stance)
@@ -364,7 +371,8 @@ def optimize_sequence(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any,
     if config.settle_margin_m > 0:
         t = settle_onto_support(body, lookup, ground, p, o, t, anchor_frames, config.settle_margin_m,
                                 config.anchor_taper_frames)
-    return FinalMotion(t, o, p, dict(res.losses_before), dict(res.losses_after))
+    p, o, t, times = retime(body, p, o, t, anchor_frames, config.retime_max_move_m)
+    return FinalMotion(t, o, p, dict(res.losses_before), dict(res.losses_after), times)
 
 
 @torch.no_grad()

@@ -3,6 +3,7 @@ anchors), and `finish_sample`: the posed body and those numbers of a sample whos
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
@@ -28,6 +29,7 @@ from scenemotion.metrics.physical import (
 )
 from scenemotion.metrics.support import floating_frames, largest_vertex_move_m, limb_support
 from scenemotion.optimize.motion import FinalMotion, detect_stance, foot_skate_m
+from scenemotion.optimize.retime import map_frames, resample
 from scenemotion.pipeline.models import PipelineModels
 from scenemotion.pipeline.results import SampleResult
 from scenemotion.planning.plan import PlannedPath
@@ -150,14 +152,29 @@ def anchor_measures(pre: PreprocessedScene, body: BodyModel, anchors: Anchors, v
     return out
 
 
+def completed_at(completed: CompletedMotion, times: np.ndarray | None) -> CompletedMotion:
+    """The completed motion re-sampled at the frames `times (T',)` of a retimed final motion
+    (`FinalMotion.times`), so that before and after optimisation share frames, labels and anchor frames;
+    `completed` itself when `times` is None."""
+    if times is None:
+        return completed
+    nearest = np.clip(np.rint(times).astype(np.int64), 0, completed.n_frames - 1)
+    return dataclasses.replace(
+        completed, transl=resample(completed.transl, times), global_orient=resample(completed.global_orient, times, True),
+        pose=resample(completed.pose, times, True), frame_actions=completed.frame_actions[nearest],
+        anchor_frames=map_frames(completed.anchor_frames, times), seam_frames=map_frames(completed.seam_frames, times))
+
+
 def finish_sample(pre: PreprocessedScene, k: int, seed: int, anchors: Anchors, paths: list[PlannedPath],
                   completed: CompletedMotion, final: FinalMotion, config: PopulateConfig, models: PipelineModels,
                   stage_s: dict[str, float]) -> SampleResult:
     """The posed body and quality metrics of sample `k` whose stages have run; `stage_s` holds their timings.
 
     The stance feet are detected once, on the completed motion, so before and after optimisation are
-    measured on the same feet."""
+    measured on the same feet; a retimed final motion has the completed one re-sampled at its frames
+    (`completed_at`), which the result keeps."""
     t0 = time.perf_counter()
+    completed = completed_at(completed, final.times)
     joints, vertices = posed_body(models.body, final.pose, final.global_orient, final.transl)
     t1 = time.perf_counter()
     stance = detect_stance(models.body, pre.floor, completed.pose, completed.global_orient, completed.transl,
