@@ -38,6 +38,7 @@ from scenemotion.io.corpus import Corpus
 from scenemotion.metrics import apd
 from scenemotion.optimize.losses import GridSampleSDF
 from scenemotion.optimize.motion import FinalMotion, detect_stance, foot_skate_m, optimize_sequence
+from scenemotion.optimize.retime import nearest_frames
 from scenemotion.planning.plan import PlannedPath
 
 PAIR_ACTIONS = ("sit", "stand", "lie", "squat")
@@ -158,7 +159,7 @@ def _method_on_pair(room: LoadedRoom, settings: EvalSettings, timer: StageTimer,
                                   done.anchor_frames, done.fps, cfg.optim, enabled=cfg.optimize)
         timer.add("optimisation", t, 1, "motion")
         if final.times is not None:  # retimed: the stance feet at its frames
-            stance = stance[np.clip(np.rint(final.times).astype(np.int64), 0, len(stance) - 1)]
+            stance = stance[nearest_frames(final.times, len(stance))]
         jo, vo = posed_body(body, final.pose, final.global_orient, final.transl)
         joints["w"].append(resample_frames(jo, settings.apd_frames))
         cells[method, "w/sub"].add_features(frame_features(final.pose, final.global_orient, final.transl,

@@ -91,6 +91,11 @@ def compose(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
     return resample(inner, outer)
 
 
+def nearest_frames(times: np.ndarray, n_frames: int) -> np.ndarray:
+    """The input frame nearest to each output time: per-frame labels and flags of a retimed motion."""
+    return np.clip(np.rint(times).astype(np.int64), 0, n_frames - 1)
+
+
 def map_frames(frames: Any, times: np.ndarray) -> np.ndarray:
     """The output frame of each input frame in `frames`: the first output frame at or after it."""
     f = np.asarray(frames, np.float64).reshape(-1)

@@ -29,7 +29,7 @@ from scenemotion.metrics.physical import (
 )
 from scenemotion.metrics.support import floating_frames, largest_vertex_move_m, limb_support
 from scenemotion.optimize.motion import FinalMotion, detect_stance, foot_skate_m
-from scenemotion.optimize.retime import map_frames, resample
+from scenemotion.optimize.retime import map_frames, nearest_frames, resample
 from scenemotion.pipeline.models import PipelineModels
 from scenemotion.pipeline.results import SampleResult
 from scenemotion.planning.plan import PlannedPath
@@ -158,7 +158,7 @@ def completed_at(completed: CompletedMotion, times: np.ndarray | None) -> Comple
     `completed` itself when `times` is None."""
     if times is None:
         return completed
-    nearest = np.clip(np.rint(times).astype(np.int64), 0, completed.n_frames - 1)
+    nearest = nearest_frames(times, completed.n_frames)
     return dataclasses.replace(
         completed, transl=resample(completed.transl, times), global_orient=resample(completed.global_orient, times, True),
         pose=resample(completed.pose, times, True), frame_actions=completed.frame_actions[nearest],
