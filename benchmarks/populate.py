@@ -88,7 +88,9 @@ def optimise_worker(args: argparse.Namespace) -> None:
     from scenemotion.pipeline import load_pipeline_models
 
     torch.set_num_threads(args.threads)
-    body = load_pipeline_models(DEFAULT_POPULATE).body
+    models = load_pipeline_models(DEFAULT_POPULATE)
+    body = models.body
+    held = {"held_pose": models.held_pose} if hasattr(models, "held_pose") else {}  # the baseline's code may predate it
     out, seconds = Path(args.out), []
     out.mkdir(parents=True, exist_ok=True)
     for i, item in enumerate(json.loads(Path(args.inputs_json).read_text())):
@@ -96,7 +98,7 @@ def optimise_worker(args: argparse.Namespace) -> None:
         z = np.load(item["npz"])
         t = time.perf_counter()
         f = optimize_sequence(body, TorchSDF(pre.sdf), pre.floor, z["pose"], z["global_orient"], z["transl"],
-                              z["anchor_frames"], float(z["fps"]), DEFAULT_POPULATE.optim)
+                              z["anchor_frames"], float(z["fps"]), DEFAULT_POPULATE.optim, **held)
         seconds.append(time.perf_counter() - t)
         labels, times = z["frame_actions"], getattr(f, "times", None)  # a retimed motion: the labels at its frames
         if times is not None:

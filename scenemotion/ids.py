@@ -24,7 +24,7 @@ STAGES = ("preprocess", "anchors", "planning", "completion", "optimisation", "ex
 #: bump a stage's version when its code gives other results for the same inputs (reprocesses it and all after);
 #: preprocess 2: the room's free space (outside of the room solid)
 #: completion 2, export 2: frames labelled with the transitions; skinned motion.glb, room.glb, motion.bvh
-STAGE_VERSIONS = {"preprocess": 2, "anchors": 1, "planning": 1, "completion": 2, "optimisation": 1, "export": 2}
+STAGE_VERSIONS = {"preprocess": 2, "anchors": 1, "planning": 1, "completion": 3, "optimisation": 2, "export": 2}
 
 
 def scene_id_of(scene: str | Path) -> str:

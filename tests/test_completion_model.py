@@ -7,6 +7,7 @@ as an in-memory corpus), so the module runs in well under a minute.
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -303,3 +304,22 @@ def test_evaluation_reports_finite_metrics_and_exact_ends_without_refiner(traine
     assert all(np.isfinite(v) for v in rec.values())
     assert star["start_anchor_m"] < 1e-5 and star["end_anchor_m"] < 1e-5
     assert 0 < rec["mpjpe_m"] < 1.0
+
+
+def test_features_no_training_clip_varies_come_out_at_their_training_value(trained, clips) -> None:
+    """The walks rotate two bones about x; every other bone and those bones' other components never move
+    (in a real corpus: move less than the std floor). Whatever the network outputs there (here its weights
+    perturbed, as a network that learned the floor's noise), they come out at their training value exactly;
+    the moving features still vary; `static_pose_features` tells the optimiser which features those are."""
+    model = copy.deepcopy(trained[1])
+    g = torch.Generator().manual_seed(7)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=g))
+    d = clips.pose.shape[2]
+    never = torch.as_tensor(clips.pose.reshape(-1, d).std(0) < 1e-6)
+    assert torch.equal(model.static_pose_features(), never) and 0 < int(never.sum()) < d
+    out = model.sample(clips.condition(np.arange(6)), torch.Generator().manual_seed(2))
+    rest = torch.as_tensor(clips.pose.reshape(-1, d)[0])[never]
+    assert torch.equal(out.pose[..., never], rest.expand_as(out.pose[..., never]))
+    assert float(out.pose[..., ~never].std()) > 1e-3

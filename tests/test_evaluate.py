@@ -17,6 +17,7 @@ from scenemotion.completion.inference import COMPLETION_METHODS
 from scenemotion.errors import ConfigError, InputFileError
 from scenemotion.evaluation import EvalSettings, aggregate, corpus_rooms, evaluate_room, folder_rooms, run_evaluation
 from scenemotion.evaluation.anchors_table import VARIANTS
+from scenemotion.evaluation.motion_table import MIN_ACTION_FRAMES, add_by_label
 from scenemotion.evaluation.stats import PhysicalSums, RunningGaussian, StageTimer
 from scenemotion.metrics import contact, gaussian_fit, non_collision
 
@@ -84,6 +85,11 @@ def test_every_table_has_every_method_with_sane_values(quick_run) -> None:
         assert r["fd_wo"] >= 0 and r["fd_w"] >= 0 and r["fd_wo_all"] >= 0
         assert r["apd_wo_all"] > 0 and r["motions"]["wo/all"] == t3["pairs"] * s["motions_per_pair"]
     assert t3["reference"]["fd_train_vs_test"] >= 0 and t3["reference"]["train_frames"] > 0
+    for r in t3["rows"]:  # FD by frame label: only labels both sides have, each with enough frames
+        assert r["fd_by_action"], r["method"]
+        for action, v in r["fd_by_action"].items():
+            assert v["fd_wo"] >= 0 and v["fd_w"] >= 0 and min(v["frames_wo"], v["test_frames"]) >= MIN_ACTION_FRAMES
+        assert sum(v["frames_wo"] for v in r["fd_by_action"].values()) <= r["frames"]["wo/sub"]
     for cell in [c for r in t3["physical"] for c in (r["wo"], r["w"])] + [t3["reference"]["physical"]]:
         assert 0 < cell["non_collision"] <= 1 and 0 <= cell["contact"] <= 1 and 0 <= cell["contact_2cm"] <= 1
         assert cell["penetration_m"] >= 0 and cell["skate_mps"] >= 0
@@ -145,6 +151,14 @@ def test_pooled_statistics_add_up_exactly_over_rooms() -> None:
     ga.merge(RunningGaussian.from_arrays(gb.arrays("room"), "room"))
     mu, cov = gaussian_fit(np.concatenate([a, b]))
     assert ga.n == 65 and np.allclose(ga.fit()[0], mu) and np.allclose(ga.fit()[1], cov)
+
+    labels = np.array(["walk"] * 30 + ["sit"] * 10)  # split by frame label, over two motions
+    by_label: dict[str, RunningGaussian] = {}
+    add_by_label(by_label, a[:25], labels[:25]), add_by_label(by_label, a[25:], labels[25:])
+    assert sorted(by_label) == ["sit", "walk"] and by_label["walk"].n == 30
+    for name in ("walk", "sit"):
+        mu, cov = gaussian_fit(a[labels == name])
+        assert np.allclose(by_label[name].fit()[0], mu) and np.allclose(by_label[name].fit()[1], cov)
 
     sdf_a = np.array([[0.1, -0.01, 0.3], [0.5, 0.4, 0.3]])
     sdf_b = np.array([[0.01, 0.2, 0.3]])

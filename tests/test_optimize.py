@@ -414,3 +414,27 @@ def test_the_second_planting_may_not_undo_what_the_optimiser_freed(body, clean_w
     np.testing.assert_allclose(t[:30], after_t[:30], atol=1e-6)
     assert np.abs(t[40:50, 1] - transl[40:50, 1]).max() < 0.04  # of 0.3
     np.testing.assert_allclose(p, pose, atol=2e-4)  # the same pose, re-orthonormalised
+
+
+def test_held_pose_features_stay_as_the_input_has_them(body, scene, sdf, spoiled, anchors) -> None:
+    """The features a completion network's training motions never vary (here: those the procedural walk
+    never varies) are left alone by the Adam steps: the bones held whole, and the knees, which stay hinges
+    (their off-hinge components held); every other feature still moves. A mask of the wrong size is refused
+    with its expected size."""
+    pose, orient, transl = spoiled[:3]
+    held = pose.std(0) < 1e-7  # the walk's rest bones and a knee's off-hinge components
+    per_bone = held.reshape(-1, 6)
+    knees = [body.bone_names.index(f"lowerleg01.{s}") for s in "LR"]
+    assert per_bone[knees].tolist() == [[True] * 4 + [False] * 2] * 2
+    exact = per_bone.all(1)
+    exact[knees] = True
+    exact = exact[:, None].expand(-1, 6).reshape(-1) & held
+    config = MotionOptimConfig(iterations=15)
+    free = optimize_motion(body, sdf, scene.floor, pose, orient, transl, anchors, config, FPS)
+    kept = optimize_motion(body, sdf, scene.floor, pose, orient, transl, anchors, config, FPS, held_pose=held)
+    moved = lambda res: (res.pose - pose).abs().amax(0)  # noqa: E731
+    assert float(moved(free)[exact].max()) > 1e-3  # without the mask the steps move them
+    assert float(moved(kept)[exact].max()) < 1e-6
+    assert float(moved(kept)[~held].max()) > 1e-3
+    with pytest.raises(BodyInputError, match=f"\\({pose.shape[1]},\\) bool mask"):
+        optimize_motion(body, sdf, scene.floor, pose, orient, transl, anchors, config, FPS, held_pose=held[:-1])

@@ -284,6 +284,17 @@ class MotionCompletion(nn.Module):
                 self.scene_mean.copy_(p.mean(0))
                 self.scene_std.copy_(p.std(0).clamp_min(SCENE_STD_MIN))
 
+    def static_features(self) -> Tensor:
+        """`(D + 6,)` bool: the pose code and orientation features the training clips (next to) never vary:
+        their std was raised to the floor `MOTION_STD_MIN`, about 0.6 degrees (a checkpoint stores it in
+        float16: 0.0100021)."""
+        return self.motion_std <= MOTION_STD_MIN * (1 + 1e-3)
+
+    def static_pose_features(self) -> Tensor:
+        """`(D,)` bool: the pose code features the training clips do not vary (a rig's twist and helper bones,
+        a knee's off-hinge components): what the motion optimiser holds (`optimize_sequence(held_pose=...)`)."""
+        return self.static_features()[:self.pose_dim]
+
     def _norm_transl(self, t: Tensor) -> Tensor:
         return (t - self.transl_mean) / self.transl_std
 
@@ -374,7 +385,9 @@ class MotionCompletion(nn.Module):
 
     def _outputs(self, path: Tensor, motion: Tensor) -> CompletionOutput:
         transl, yaw = self._path_from_features(path)
-        mo = motion * self.motion_std + self.motion_mean
+        # a feature the training clips do not vary (a rig's twist and helper bones) comes out at its training
+        # value: the network cannot know better, and its output there is noise of the std floor (1-2 degrees)
+        mo = torch.where(self.static_features(), self.motion_mean, motion * self.motion_std + self.motion_mean)
         return CompletionOutput(transl=transl, yaw=yaw, canonical_orient=reorthonormalise(mo[..., self.pose_dim:]),
                                 pose=reorthonormalise(mo[..., :self.pose_dim]))
 

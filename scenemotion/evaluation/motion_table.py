@@ -10,7 +10,9 @@ The first `opt_pairs` pairs are also optimised: the w/o and w/ columns are over 
 
 APD: per pair, the K motions' world joints resampled to `apd_frames` frames, `metrics.apd`; the mean over
 pairs. FD: Gaussian fits (running sums, `stats.RunningGaussian`) of room-independent per-frame features
-(`frame_features`) of all synthesized frames against the human test frames.
+(`frame_features`) of all synthesized frames against the human test frames; also per frame label (the
+w/o and w/ frames of each action against the test frames of the same label), which shows where the
+optimisation moves away from the human frames.
 """
 
 from __future__ import annotations
@@ -106,14 +108,30 @@ def draw_pair(room: LoadedRoom, actions: tuple[str, ...], j: int, settings: Eval
 
 
 class _Cell:
-    """One (method, cell) accumulator: FD Gaussian, per-pair APDs, physical sums."""
+    """One (method, cell) accumulator: FD Gaussian (also per frame label), per-pair APDs, physical sums."""
 
     def __init__(self) -> None:
         self.gauss, self.apd, self.phys, self.motions = RunningGaussian(), [], PhysicalSums(), 0
+        self.by_action: dict[str, RunningGaussian] = {}
 
-    def add_features(self, feats: np.ndarray) -> None:
+    def add_features(self, feats: np.ndarray, labels: np.ndarray | None = None) -> None:
         self.gauss.add(feats)
         self.motions += 1
+        if labels is not None:
+            add_by_label(self.by_action, feats, labels)
+
+    def arrays(self, prefix: str) -> dict[str, np.ndarray]:
+        out = self.gauss.arrays(prefix)
+        for action, g in self.by_action.items():
+            out.update(g.arrays(f"{prefix}|{action}"))
+        return out
+
+
+def add_by_label(gaussians: dict[str, RunningGaussian], feats: np.ndarray, labels: np.ndarray) -> None:
+    """Add the rows of `feats (T, F)` to the running Gaussian of their frame label `labels (T,)`."""
+    labels = np.asarray(labels).astype(str)
+    for action in np.unique(labels):
+        gaussians.setdefault(str(action), RunningGaussian()).add(feats[labels == action])
 
 
 def _physical(room: LoadedRoom, cell: _Cell, config: PopulateConfig, motion: CompletedMotion | FinalMotion,
@@ -150,20 +168,23 @@ def _method_on_pair(room: LoadedRoom, settings: EvalSettings, timer: StageTimer,
         cells[method, "wo/all"].add_features(feats)
         if not optimise:
             continue
-        cells[method, "wo/sub"].add_features(feats)
+        cells[method, "wo/sub"].add_features(feats, np.asarray(done.frame_actions))
         stance = detect_stance(body, room.scene.floor, done.pose, done.global_orient, done.transl, fps,
                                config.optim).numpy()
         sdf_wo = _physical(room, cells[method, "wo/sub"], config, done, verts, stance, fps)
         t = time.perf_counter()
         final = optimize_sequence(body, room.sdf, room.scene.floor, done.pose, done.global_orient, done.transl,
-                                  done.anchor_frames, done.fps, cfg.optim, enabled=cfg.optimize)
+                                  done.anchor_frames, done.fps, cfg.optim, enabled=cfg.optimize,
+                                  held_pose=room.models.held_pose)
         timer.add("optimisation", t, 1, "motion")
-        if final.times is not None:  # retimed: the stance feet at its frames
-            stance = stance[nearest_frames(final.times, len(stance))]
+        labels = np.asarray(done.frame_actions)
+        if final.times is not None:  # retimed: the stance feet and labels at its frames
+            at = nearest_frames(final.times, len(stance))
+            stance, labels = stance[at], labels[at]
         jo, vo = posed_body(body, final.pose, final.global_orient, final.transl)
         joints["w"].append(resample_frames(jo, settings.apd_frames))
         cells[method, "w/sub"].add_features(frame_features(final.pose, final.global_orient, final.transl,
-                                                           room.floor_z, fps))
+                                                           room.floor_z, fps), labels)
         sdf_w = _physical(room, cells[method, "w/sub"], config, final, vo, stance, fps)
         if trace is None:
             trace = {"wo": np.clip(-sdf_wo, 0, None).max(1).tolist(), "w": np.clip(-sdf_w, 0, None).max(1).tolist()}
@@ -203,27 +224,38 @@ def motion_table_room(room: LoadedRoom, settings: EvalSettings,
     part["cells"] = {f"{m}|{c}": {"apd": cell.apd, "motions": cell.motions, "frames": cell.gauss.n,
                                   "physical": cell.phys.to_json()} for (m, c), cell in cells.items()}
     part["apd_norm"] = float(np.sqrt(settings.apd_frames * len(body.joint_names)))
-    arrays = {k: v for (m, c), cell in cells.items() for k, v in cell.gauss.arrays(f"{m}|{c}").items()}
+    arrays = {k: v for (m, c), cell in cells.items() for k, v in cell.arrays(f"{m}|{c}").items()}
+    part["actions"] = sorted({a for cell in cells.values() for a in cell.by_action})
     if room.reference is not None and len(room.reference):
-        gauss, phys = reference_stats(room, room.reference, config, config.completion.fps)
-        part["reference"] = {"physical": phys.to_json(), "frames": gauss.n, "runs": phys.motions}
+        gauss, phys, by_action = reference_stats(room, room.reference, config, config.completion.fps)
+        part["reference"] = {"physical": phys.to_json(), "frames": gauss.n, "runs": phys.motions,
+                             "actions": sorted(by_action)}
         arrays.update(gauss.arrays("reference|test"))
+        for action, g in by_action.items():
+            arrays.update(g.arrays(f"reference|test|{action}"))
     return part, arrays
 
 
 def reference_stats(room: LoadedRoom, frames: Corpus, config: PopulateConfig,
-                    fps: float) -> tuple[RunningGaussian, PhysicalSums]:
-    """The room's human frames: their FD running sums and physical sums (foot skate per contiguous run)."""
-    gauss, phys = RunningGaussian(), PhysicalSums()
+                    fps: float) -> tuple[RunningGaussian, PhysicalSums, dict[str, RunningGaussian]]:
+    """The room's human frames: their FD running sums (all, and per action label), physical sums (foot skate
+    per contiguous run)."""
+    gauss, phys, by_action = RunningGaussian(), PhysicalSums(), {}
     for r in corpus_runs(frames):
         pose, orient, transl = (np.ascontiguousarray(a[r]) for a in (frames.pose, frames.global_orient,
                                                                      frames.transl))
-        gauss.add(frame_features(pose, orient, transl, room.floor_z, fps))
+        feats = frame_features(pose, orient, transl, room.floor_z, fps)
+        gauss.add(feats)
+        add_by_label(by_action, feats, frames.action[r])
         _, verts = posed_body(room.models.body, pose, orient, transl)
         skate = foot_skate_m(room.models.body, room.scene.floor, pose, orient, transl, fps, config=config.optim) \
             if len(r) > 1 else None
         phys.add(vertex_sdf(room.lookup, verts), skate, room.scene.sdf.region_at(verts))
-    return gauss, phys
+    return gauss, phys, by_action
+
+
+#: an action's FD in the per-action breakdown needs at least this many frames on either side
+MIN_ACTION_FRAMES = 50
 
 
 def corpus_gaussian(frames: Corpus, floors: dict[str, float], fps: float) -> RunningGaussian:
@@ -261,7 +293,15 @@ def pool(parts: list[dict[str, Any]], arrays: list[dict[str, np.ndarray]],
         cells = {c: [p["cells"][f"{m}|{c}"] for p in parts] for c in CELLS}
         apds = {c: [v for cell in cells[c] for v in cell["apd"]] for c in CELLS}
         gauss = {c: _pooled_gaussian(arrays, f"{m}|{c}") for c in CELLS}
-        rows.append({"method": m, "fd_wo": fd(gauss["wo/sub"]), "fd_w": fd(gauss["w/sub"]),
+        by_action = {}
+        for action in sorted({a for p in parts for a in p.get("actions", [])}):
+            ref = _pooled_gaussian(arrays, f"reference|test|{action}")
+            got = {c: _pooled_gaussian(arrays, f"{m}|{c}|{action}") for c in ("wo/sub", "w/sub")}
+            if min(ref.n, got["wo/sub"].n, got["w/sub"].n) >= MIN_ACTION_FRAMES:
+                by_action[action] = {"fd_wo": fd_between(got["wo/sub"], ref), "fd_w": fd_between(got["w/sub"], ref),
+                                     "frames_wo": got["wo/sub"].n, "frames_w": got["w/sub"].n,
+                                     "test_frames": ref.n}
+        rows.append({"method": m, "fd_wo": fd(gauss["wo/sub"]), "fd_w": fd(gauss["w/sub"]), "fd_by_action": by_action,
                      "apd_wo": _mean(apds["wo/sub"]), "apd_w": _mean(apds["w/sub"]),
                      "fd_wo_all": fd(gauss["wo/all"]), "apd_wo_all": _mean(apds["wo/all"]),
                      "apd_rms_m": {c: (_mean(apds[c]) / norm if apds[c] else None) for c in CELLS},

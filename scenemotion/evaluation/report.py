@@ -105,6 +105,29 @@ def table2_markdown(t2: dict[str, Any], s: dict[str, Any]) -> list[str]:
     return lines
 
 
+def fd_by_action_markdown(t3: dict[str, Any]) -> list[str]:
+    """Table 3's w/o and w/ OPT FD split by frame label: each action's synthesized frames against the test frames
+    of the same label (where the optimisation moves away from the human frames); empty without labels."""
+    actions = sorted({a for r in t3["rows"] for a in r.get("fd_by_action", {})})
+    if not actions:
+        return []
+    names = paper.METHOD_NAMES
+    rows = []
+    for a in actions:
+        row = [a]
+        for r in t3["rows"]:
+            v = r.get("fd_by_action", {}).get(a)
+            row += [fmt(v["fd_wo"]), fmt(v["fd_w"])] if v else ["–", "–"]
+        first = next(r["fd_by_action"][a] for r in t3["rows"] if a in r.get("fd_by_action", {}))
+        rows.append(row + [f"{first['frames_wo']} / {first['test_frames']}"])
+    header = ["action"] + [f"{names[r['method']]} {c}" for r in t3["rows"] for c in ("w/o", "w/")] + \
+        ["frames (w/o, first method) / test frames"]
+    return ["", "FD by action: the w/o and w/ OPT frames of each label (transitions `a_to_b` included) against the "
+            "test frames of the same label, same features; an action with fewer than 50 frames on either side is "
+            "left out. The whole-motion FD above is one Gaussian over every label, so it also moves with the mix.",
+            ""] + _table(header, rows)
+
+
 def table3_markdown(t3: dict[str, Any], s: dict[str, Any]) -> list[str]:
     """Table 3 (FD, APD) and the supplement's physical-plausibility table."""
     ref = t3["reference"]
@@ -131,6 +154,7 @@ def table3_markdown(t3: dict[str, Any], s: dict[str, Any]) -> list[str]:
     if ref["test_frames"] < 2:
         lines += ["", "No human reference motion in these rooms (a folder of meshes): FD and the reference rows are "
                   "skipped."]
+    lines += fd_by_action_markdown(t3)
     lines += ["", "### Supplement: physical plausibility", "",
               "Over the optimised pairs; non-collision and contact pooled over frames, in %; contact (PSI/PLACE) = "
               "any vertex inside the scene, contact 2 cm = any vertex within 2 cm of a surface; stance foot skate "

@@ -260,23 +260,37 @@ class ResidualMotion:
     step between an anchor kept exactly and its moved neighbour."""
 
     def __init__(self, pose0: Tensor, orient0: Tensor, transl0: Tensor, anchors: Tensor,
-                 config: MotionOptimConfig) -> None:
+                 config: MotionOptimConfig, held_pose: Tensor | None = None) -> None:
         self.initial = (pose0, orient0, transl0)
         self.params = [torch.zeros_like(x, requires_grad=True) for x in self.initial]
         self.kernel = temporal_kernel(config.residual_sigma_frames, pose0.dtype)
         self.free = (anchor_taper(anchors, config.anchor_taper_frames) if config.pin_anchors
                      else torch.ones_like(anchors, dtype=pose0.dtype)).to(pose0.dtype)[..., None]
+        # (D,) 1 where the pose code may change, 0 at the held features
+        self.pose_free = None if held_pose is None else (~held_pose).to(pose0.dtype)
 
     def motion(self, params: Sequence[Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """`(pose, global_orient, transl)`, each `(B, T, ·)`, for `params` (default: the live parameters)."""
         params = self.params if params is None else params
-        return tuple(x0 + smooth_in_time(r, self.kernel) * self.free  # type: ignore[return-value]
-                     for x0, r in zip(self.initial, params))
+        deltas = [smooth_in_time(r, self.kernel) * self.free for r in params]
+        if self.pose_free is not None:
+            deltas[0] = deltas[0] * self.pose_free
+        return self.initial[0] + deltas[0], self.initial[1] + deltas[1], self.initial[2] + deltas[2]
+
+
+def held_pose_mask(held_pose: Any, pose_dim: int) -> Tensor | None:
+    """`(D,)` bool of the pose code features to hold from `held_pose` (a `(D,)` bool mask, or None: none)."""
+    if held_pose is None:
+        return None
+    mask = torch.as_tensor(np.asarray(held_pose.detach() if isinstance(held_pose, Tensor) else held_pose), dtype=torch.bool)
+    if mask.shape != (pose_dim,):
+        raise BodyInputError(f"held_pose must be a ({pose_dim},) bool mask over the pose code, got {tuple(mask.shape)}")
+    return mask if bool(mask.any()) else None
 
 
 def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, global_orient: Any, transl: Any,
                     anchor_frames: Any = (), config: MotionOptimConfig = DEFAULT_MOTION_OPTIM,
-                    fps: float = 30.0, stance: Any | None = None) -> MotionOptimResult:
+                    fps: float = 30.0, stance: Any | None = None, held_pose: Any | None = None) -> MotionOptimResult:
     """Optimise a synthesized motion (or B of them at once) against the scene.
 
     `pose (T, D)`, `global_orient (T, 6)`, `transl (T, 3)` (or `(B, T, ...)`), numpy or torch;
@@ -285,14 +299,18 @@ def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, g
     anchor term. Adam (`config.lr`) for `config.iterations` steps on smoothed residuals added to the
     input; the iterate with the lowest objective is returned (never worse than the input). No
     randomness: the same input gives the same output. CPU, in the body's dtype. `stance (…, T, 2)` bool:
-    the feet the contact and skate terms hold (default: those the input has slow and low).
+    the feet the contact and skate terms hold (default: those the input has slow and low). `held_pose (D,)`
+    bool: pose code features the steps leave as the input has them (`MotionCompletion.static_pose_features`:
+    what no training motion varies; Adam's normalised steps moved those bones by degrees that no term asked
+    for). Held before the codes are re-orthonormalised: exact for a bone held whole and for a hinge (a knee
+    whose off-axis components are held), close for other partly held bones.
     """
     t0 = time.perf_counter()
     pose0, orient0, transl0, single = _inputs(body, pose, global_orient, transl)
     mask = anchor_mask(anchor_frames, pose0.shape[0], pose0.shape[1])
     stance_t = None if stance is None else torch.as_tensor(np.asarray(stance), dtype=torch.bool)
     objective = MotionObjective(body, sdf, ground, pose0, orient0, transl0, mask, config, fps, stance_t)
-    residual = ResidualMotion(pose0, orient0, transl0, mask, config)
+    residual = ResidualMotion(pose0, orient0, transl0, mask, config, held_pose_mask(held_pose, pose0.shape[-1]))
     optimiser = torch.optim.Adam(residual.params, lr=config.lr)
     with torch.no_grad():
         before = objective.summary(objective.terms(*residual.motion(), full=True))
@@ -336,13 +354,14 @@ class FinalMotion:
 
 def optimize_sequence(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, global_orient: Any, transl: Any,
                       anchor_frames: Any, fps: float, config: MotionOptimConfig = DEFAULT_MOTION_OPTIM,
-                      enabled: bool = True) -> FinalMotion:
+                      enabled: bool = True, held_pose: Any | None = None) -> FinalMotion:
     """One sequence `(T, ...)` as numpy: planted feet (`footplant.plant_feet`, `config.plant`), then
     `optimize_motion` holding the planted feet, then the same footprints once more (the Adam steps move
     feet by millimetres), faded out where that would move a vertex more than `config.replant_max_m`
     (`small_correction`), then the settling, then more frames where a vertex moves further than
     `config.retime_max_move_m` in one (`retime`: `FinalMotion.times` says which input frame each frame is
-    taken at). The input unchanged when not `enabled`."""
+    taken at). The input unchanged when not `enabled`. `held_pose (D,)` bool: pose code features the Adam
+    steps leave as they are (`optimize_motion`)."""
     as_np = lambda x: x.detach().numpy() if isinstance(x, Tensor) else np.asarray(x)  # noqa: E731
     if not enabled:
         return FinalMotion(as_np(transl), as_np(global_orient), as_np(pose), {}, {})
@@ -360,7 +379,7 @@ def optimize_sequence(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any,
         return FinalMotion(t, o, p, {}, {}, times)
     stance = planted.stance if planted.targets is not None else None
     res = optimize_motion(body, sdf, ground, planted.pose, planted.global_orient, planted.transl, anchor_frames, config,
-                          fps, stance)
+                          fps, stance, held_pose)
     p, o, t = (as_np(x).astype(np.float32) for x in (res.pose, res.global_orient, res.transl))
     if planted.targets is not None:  # the same footprints, without adding the pelvis bob a second time
         again = plant_feet(body, ground, p, o, t, fps, config.plant,

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from torch import Tensor
+
 from scenemotion.anchors.checkpoints import POSE_MODEL, REFINER_MODEL, TRAIN_HINT, AnchorModels, load_models
 from scenemotion.body import body_from_config, load_body
 from scenemotion.body.base import BodyModel
@@ -49,6 +51,14 @@ class PipelineModels:
     def stage_body(self) -> BodyModel:
         """The body stages 1 and 3 pose (the networks' training body)."""
         return self.network_body if self.network_body is not None else self.body
+
+    @property
+    def held_pose(self) -> Tensor | None:
+        """`(D,)` bool: the pose code features of `body` the optimiser holds (those no training motion of the
+        completion networks varied); None when there is no completion network or `body` is not its body."""
+        if self.completion is None or self.retarget is not None:
+            return None
+        return self.completion.static_pose_features()
 
     def output_motion(self, motion: CompletedMotion) -> CompletedMotion:
         """A completed motion of `stage_body` as a motion of `body` (itself when they are the same)."""

@@ -185,7 +185,7 @@ def optimisation(ctx: StageContext) -> StageRef:
     pre, body, config, sdf = ctx.scene, ctx.models.body, ctx.job.config, ctx.sdf
     result, seconds = _per_sample(ctx, "optimisation", lambda k, s: optimize_sequence(
         body, sdf, pre.floor, motions[k].pose, motions[k].global_orient, motions[k].transl, motions[k].anchor_frames,
-        motions[k].fps, config.optim, enabled=config.optimize), motions)
+        motions[k].fps, config.optim, enabled=config.optimize, held_pose=ctx.models.held_pose), motions)
     return _save(ctx, "optimisation", result, seconds)
 
 
