@@ -13,7 +13,9 @@ from prefect import task
 from scenemotion.digest import sha256_file
 from scenemotion.evaluation import EvalSettings, RoomSpec, evaluate_reference, evaluate_room
 from scenemotion.evaluation.report import write_part
+from scenemotion.evaluation.room_eval import FORMAT as PART_FORMAT
 from scenemotion.geometry.scene import scene_digest
+from scenemotion.ids import STAGE_VERSIONS
 from scenemotion.pipeline.models import checkpoint_digests
 from tasks.common import digest_key
 
@@ -32,8 +34,9 @@ def _room_inputs(room: RoomSpec) -> list[str | None]:
 
 def _part_key(_ctx: Any, p: dict[str, Any]) -> str:
     room: RoomSpec = p["room"]
-    return digest_key("eval", p["settings"].digest(), _room_inputs(room), p["checkpoints"], room.room_id,
-                      p["stats_dir"])
+    # the part's format and the pipeline's stage versions too: code that measures otherwise is another part
+    return digest_key("eval", PART_FORMAT, STAGE_VERSIONS, p["settings"].digest(), _room_inputs(room),
+                      p["checkpoints"], room.room_id, p["stats_dir"])
 
 
 def part_files(stats_dir: str, name: str, settings: EvalSettings) -> list[Path]:

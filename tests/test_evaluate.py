@@ -154,7 +154,8 @@ def test_pooled_statistics_add_up_exactly_over_rooms() -> None:
 
     labels = np.array(["walk"] * 30 + ["sit"] * 10)  # split by frame label, over two motions
     by_label: dict[str, RunningGaussian] = {}
-    add_by_label(by_label, a[:25], labels[:25]), add_by_label(by_label, a[25:], labels[25:])
+    add_by_label(by_label, a[:25], labels[:25])
+    add_by_label(by_label, a[25:], labels[25:])
     assert sorted(by_label) == ["sit", "walk"] and by_label["walk"].n == 30
     for name in ("walk", "sit"):
         mu, cov = gaussian_fit(a[labels == name])

@@ -175,7 +175,7 @@ def _method_on_pair(room: LoadedRoom, settings: EvalSettings, timer: StageTimer,
         t = time.perf_counter()
         final = optimize_sequence(body, room.sdf, room.scene.floor, done.pose, done.global_orient, done.transl,
                                   done.anchor_frames, done.fps, cfg.optim, enabled=cfg.optimize,
-                                  held_pose=room.models.held_pose)
+                                  held_pose=None if method == "linear" else room.models.held_pose)
         timer.add("optimisation", t, 1, "motion")
         labels = np.asarray(done.frame_actions)
         if final.times is not None:  # retimed: the stance feet and labels at its frames
@@ -228,8 +228,7 @@ def motion_table_room(room: LoadedRoom, settings: EvalSettings,
     part["actions"] = sorted({a for cell in cells.values() for a in cell.by_action})
     if room.reference is not None and len(room.reference):
         gauss, phys, by_action = reference_stats(room, room.reference, config, config.completion.fps)
-        part["reference"] = {"physical": phys.to_json(), "frames": gauss.n, "runs": phys.motions,
-                             "actions": sorted(by_action)}
+        part["reference"] = {"physical": phys.to_json(), "frames": gauss.n, "runs": phys.motions}
         arrays.update(gauss.arrays("reference|test"))
         for action, g in by_action.items():
             arrays.update(g.arrays(f"reference|test|{action}"))

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 import scenemotion.evaluation.paper as paper
+from scenemotion.evaluation.motion_table import MIN_ACTION_FRAMES
 from scenemotion.evaluation.plots import plot_cluster_histogram, plot_penetration
 from scenemotion.io.atomic import write_bytes_atomic
 from scenemotion.metrics import FRACTIONS
@@ -118,13 +119,16 @@ def fd_by_action_markdown(t3: dict[str, Any]) -> list[str]:
         for r in t3["rows"]:
             v = r.get("fd_by_action", {}).get(a)
             row += [fmt(v["fd_wo"]), fmt(v["fd_w"])] if v else ["–", "–"]
-        first = next(r["fd_by_action"][a] for r in t3["rows"] if a in r.get("fd_by_action", {}))
-        rows.append(row + [f"{first['frames_wo']} / {first['test_frames']}"])
+        first = next(r for r in t3["rows"] if a in r.get("fd_by_action", {}))
+        v = first["fd_by_action"][a]
+        rows.append(row + [f"{v['frames_wo']} / {v['frames_w']} / {v['test_frames']} ({names[first['method']]})"])
     header = ["action"] + [f"{names[r['method']]} {c}" for r in t3["rows"] for c in ("w/o", "w/")] + \
-        ["frames (w/o, first method) / test frames"]
+        ["frames w/o / w/ / test"]
     return ["", "FD by action: the w/o and w/ OPT frames of each label (transitions `a_to_b` included) against the "
-            "test frames of the same label, same features; an action with fewer than 50 frames on either side is "
-            "left out. The whole-motion FD above is one Gaussian over every label, so it also moves with the mix.",
+            f"test frames of the same label, same features; a label with fewer than {MIN_ACTION_FRAMES} frames in "
+            "any of the three is left out. A label with fewer frames than features has a rank-deficient covariance, "
+            "and FD's small-sample bias grows as the frames shrink: compare w/o with w/ of one label, not labels with "
+            "each other. The whole-motion FD above is one Gaussian over every label, so it also moves with the mix.",
             ""] + _table(header, rows)
 
 

@@ -257,7 +257,8 @@ class ResidualMotion:
     """The optimised motion as the input plus residuals: per-frame parameters `(B, T, C)` smoothed in time
     (`residual_sigma_frames`), times a taper that is 0 at pinned anchor frames (`pin_anchors`) and 1 from
     `anchor_taper_frames` away, so Adam's per-step noise cannot become jitter, move an anchor, or open a
-    step between an anchor kept exactly and its moved neighbour."""
+    step between an anchor kept exactly and its moved neighbour. The pose features of `held_pose (D,)` get no
+    residual at all."""
 
     def __init__(self, pose0: Tensor, orient0: Tensor, transl0: Tensor, anchors: Tensor,
                  config: MotionOptimConfig, held_pose: Tensor | None = None) -> None:
@@ -282,9 +283,11 @@ def held_pose_mask(held_pose: Any, pose_dim: int) -> Tensor | None:
     """`(D,)` bool of the pose code features to hold from `held_pose` (a `(D,)` bool mask, or None: none)."""
     if held_pose is None:
         return None
-    mask = torch.as_tensor(np.asarray(held_pose.detach() if isinstance(held_pose, Tensor) else held_pose), dtype=torch.bool)
-    if mask.shape != (pose_dim,):
-        raise BodyInputError(f"held_pose must be a ({pose_dim},) bool mask over the pose code, got {tuple(mask.shape)}")
+    arr = np.asarray(held_pose.detach().cpu() if isinstance(held_pose, Tensor) else held_pose)
+    if arr.dtype != np.bool_ or arr.shape != (pose_dim,):
+        raise BodyInputError(f"held_pose must be a ({pose_dim},) bool mask over the pose code, got {arr.dtype} "
+                             f"{tuple(arr.shape)}")
+    mask = torch.as_tensor(arr)
     return mask if bool(mask.any()) else None
 
 
