@@ -333,7 +333,8 @@ class FootPlantConfig(_Config):
     on_feet_ratio: float = 0.45  #: pelvis at least this share of its standing height above the floor ...
     max_tilt_deg: float = 60.0  #: ... and the trunk tilted less than this ...
     max_thigh_deg: float = 60.0  #: ... and the thighs (mean of both) less than this from straight down: the feet belong on the floor
-    upright_ratio: float = 0.65  #: only above this share of the standing pelvis height does the body step
+    upright_ratio: float = 0.65  #: only above this share of the standing pelvis height does the body step ...
+    step_max_stretch_mps: float = 0.2  #: ... and only while its legs (pelvis over the lower ankle) stretch or bend slower
     min_frames: int = 8  #: shorter on-feet stretches are left as they are
     flat_share: float = 0.45
     roll_share: float = 0.15
@@ -360,6 +361,8 @@ class FootPlantConfig(_Config):
             raise ConfigError("FootPlantConfig: 0 < on_feet_ratio <= upright_ratio, min_frames >= 2, blend_frames >= 0")
         if not 0 < self.min_step_legs <= self.max_step_legs:
             raise ConfigError("FootPlantConfig: 0 < min_step_legs <= max_step_legs")
+        if not self.step_max_stretch_mps > 0:
+            raise ConfigError(f"FootPlantConfig: step_max_stretch_mps must be > 0, got {self.step_max_stretch_mps}")
 
 
 DEFAULT_FOOT_PLANT = FootPlantConfig()

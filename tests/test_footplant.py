@@ -10,7 +10,7 @@ import torch
 from scenemotion.body.pose_code import yaw_6d
 from scenemotion.config import DEFAULT_FOOT_PLANT
 from scenemotion.metrics.gait import leg_length_m, motion_gait_stats, steady_walking, summarize_gait
-from scenemotion.optimize.footplant import forward, free_footprint, leg_rig, plant_feet, sixd_to_rotmat
+from scenemotion.optimize.footplant import forward, free_footprint, leg_rig, plant_feet, schedule_run, sixd_to_rotmat
 
 FPS = 30.0
 
@@ -255,3 +255,33 @@ def test_the_pelvis_is_lowest_when_a_foot_lands(body, walk) -> None:
     assert len(landings) >= 3
     after_landing = np.mean([bob[t:t + 5].mean() for t in landings])
     assert after_landing < -0.25 * DEFAULT_FOOT_PLANT.pelvis_bob_m
+
+
+def test_no_step_while_the_pelvis_rises_from_a_seat(body) -> None:
+    """Rising from a chair, the pelvis comes 0.35 m up and 0.3 m forward over feet that stay where they are,
+    then the body walks off. Steps are laid along the pelvis's travel; travel while the legs stretch faster
+    than in walking used to count too, and a foot swung 15 cm up mid-rise."""
+    rig = leg_rig(body)
+    ground = lambda xy: np.zeros(np.shape(xy)[:-1])  # noqa: E731
+    rise, walk_frames = 30, 60
+    n = rise + walk_frames
+    u = np.clip(np.arange(n) / (rise - 1), 0.0, 1.0)
+    ease = u * u * (3 - 2 * u)
+    pelvis = np.zeros((n, 3))
+    pelvis[:, 0] = 0.3 * ease + 0.8 / FPS * np.clip(np.arange(n) - rise, 0, None)  # then 0.8 m/s along +x
+    pelvis[:, 2] = rig.pelvis_height_m - 0.35 * (1 - ease)
+    ankle = np.zeros((n, 2, 3))  # the synthesized feet glide along under the pelvis, on the floor
+    ankle[..., 0] = pelvis[:, None, 0] + 0.1
+    ankle[:, 0, 1], ankle[:, 1, 1] = 0.09, -0.09
+    ankle[..., 2] = rig.legs["left"].ankle_height_m
+    yaw = np.full(n, -np.pi / 2)  # the body's left (its x axis) along +y: it faces +x
+    config = DEFAULT_FOOT_PLANT.replace(upright_ratio=0.6)  # upright from the start: only the rise may stop steps
+    lifted = {}
+    for limit in (DEFAULT_FOOT_PLANT.step_max_stretch_mps, 1e3):
+        targets, _, flat, _, _ = schedule_run(rig, ground, pelvis, yaw, np.ones(n, bool), ankle,
+                                              np.zeros((n, 2)), FPS, config.replace(step_max_stretch_mps=limit))
+        lifted[limit] = (targets[..., 2] - rig.legs["left"].ankle_height_m).max(1)  # the higher foot per frame
+        assert flat[rise + 15:].any(0).all() and lifted[limit][rise + 15:].max() > 0.05  # it walks off after
+    rising = np.arange(n) < rise - 5
+    assert lifted[DEFAULT_FOOT_PLANT.step_max_stretch_mps][rising].max() < 0.01  # both feet stay down ...
+    assert lifted[1e3][rising].max() > 0.05  # ... where they used to step

@@ -281,7 +281,13 @@ def schedule_run(rig: Rig, ground: Ground, pelvis: np.ndarray, yaw: np.ndarray, 
     both = np.zeros(n, bool)
     if held[0] is not None and held[1] is not None:
         both[max(held[0][0], held[1][0]):min(held[0][1], held[1][1]) + 1] = True
-    stepping = upright & both
+    # nor while the legs stretch or bend faster than walking does: rising from a seat or sitting down, the pelvis
+    # travels over feet that stay where they are (steps there swung a foot 15 cm up half way through the rise)
+    stretch = ndimage.gaussian_filter1d(pelvis[:, 2] - ankle[:, :, 2].min(1), 2.0, mode="nearest")
+    rate = np.abs(np.gradient(stretch) * fps) if n > 1 else np.zeros(n)
+    stepping = upright & both & (rate <= config.step_max_stretch_mps)
+    if stepping.any():  # nor the few frames' creep where a rise starts or ends
+        stepping = ndimage.binary_opening(stepping, np.ones(config.min_frames, bool))
     dist = np.linalg.norm(np.diff(xy, axis=0), axis=1) + config.turn_radius_m * np.abs(np.diff(yaw))
     dist = np.where(stepping[1:] & stepping[:-1], dist, 0.0)
     speed = ndimage.gaussian_filter1d(dist * fps, 5.0, mode="nearest") if len(dist) else dist
