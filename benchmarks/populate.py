@@ -90,7 +90,8 @@ def optimise_worker(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     models = load_pipeline_models(DEFAULT_POPULATE)
     body = models.body
-    held = {"held_pose": models.held_pose} if hasattr(models, "held_pose") else {}  # the baseline's code may predate it
+    # the baseline's code may predate held pose features
+    held = {"held_pose": models.held_pose(DEFAULT_POPULATE.completion_method)} if hasattr(models, "held_pose") else {}
     out, seconds = Path(args.out), []
     out.mkdir(parents=True, exist_ok=True)
     for i, item in enumerate(json.loads(Path(args.inputs_json).read_text())):

@@ -168,16 +168,16 @@ def _method_on_pair(room: LoadedRoom, settings: EvalSettings, timer: StageTimer,
         cells[method, "wo/all"].add_features(feats)
         if not optimise:
             continue
-        cells[method, "wo/sub"].add_features(feats, np.asarray(done.frame_actions))
+        labels = np.asarray(done.frame_actions)
+        cells[method, "wo/sub"].add_features(feats, labels)
         stance = detect_stance(body, room.scene.floor, done.pose, done.global_orient, done.transl, fps,
                                config.optim).numpy()
         sdf_wo = _physical(room, cells[method, "wo/sub"], config, done, verts, stance, fps)
         t = time.perf_counter()
         final = optimize_sequence(body, room.sdf, room.scene.floor, done.pose, done.global_orient, done.transl,
                                   done.anchor_frames, done.fps, cfg.optim, enabled=cfg.optimize,
-                                  held_pose=None if method == "linear" else room.models.held_pose)
+                                  held_pose=room.models.held_pose(method))
         timer.add("optimisation", t, 1, "motion")
-        labels = np.asarray(done.frame_actions)
         if final.times is not None:  # retimed: the stance feet and labels at its frames
             at = nearest_frames(final.times, len(stance))
             stance, labels = stance[at], labels[at]
@@ -288,13 +288,14 @@ def pool(parts: list[dict[str, Any]], arrays: list[dict[str, np.ndarray]],
     fd = lambda g: fd_between(g, test)  # noqa: E731 - None without human reference frames
     norm = parts[0]["apd_norm"]
     rows, physical = [], []
+    actions = sorted({a for p in parts for a in p.get("actions", [])})
+    test_by_action = {a: _pooled_gaussian(arrays, f"reference|test|{a}") for a in actions}
     for m in COMPLETION_METHODS:
         cells = {c: [p["cells"][f"{m}|{c}"] for p in parts] for c in CELLS}
         apds = {c: [v for cell in cells[c] for v in cell["apd"]] for c in CELLS}
         gauss = {c: _pooled_gaussian(arrays, f"{m}|{c}") for c in CELLS}
         by_action = {}
-        for action in sorted({a for p in parts for a in p.get("actions", [])}):
-            ref = _pooled_gaussian(arrays, f"reference|test|{action}")
+        for action, ref in test_by_action.items():
             got = {c: _pooled_gaussian(arrays, f"{m}|{c}|{action}") for c in ("wo/sub", "w/sub")}
             if min(ref.n, got["wo/sub"].n, got["w/sub"].n) >= MIN_ACTION_FRAMES:
                 by_action[action] = {"fd_wo": fd_between(got["wo/sub"], ref), "fd_w": fd_between(got["w/sub"], ref),

@@ -52,11 +52,11 @@ class PipelineModels:
         """The body stages 1 and 3 pose (the networks' training body)."""
         return self.network_body if self.network_body is not None else self.body
 
-    @property
-    def held_pose(self) -> Tensor | None:
-        """`(D,)` bool: the pose code features of `body` the optimiser holds (those no training motion of the
-        completion networks varied); None when there is no completion network or `body` is not its body."""
-        if self.completion is None or self.retarget is not None:
+    def held_pose(self, completion_method: str) -> Tensor | None:
+        """`(D,)` bool: the pose code features of `body` the optimiser holds in motions completed by
+        `completion_method` (those no training motion of the completion networks varied); None for linear
+        interpolation (no network made its motion), without a completion network, or when `body` is not its body."""
+        if completion_method == "linear" or self.completion is None or self.retarget is not None:
             return None
         return self.completion.static_pose_features()
 

@@ -183,7 +183,7 @@ def optimisation(ctx: StageContext) -> StageRef:
     """Stage 4: the motion optimisation (identity when the config turns it off), per sample."""
     motions, _ = ctx.result("completion")
     pre, body, config, sdf = ctx.scene, ctx.models.body, ctx.job.config, ctx.sdf
-    held = ctx.models.held_pose if config.completion_method != "linear" else None  # the networks' static features
+    held = ctx.models.held_pose(config.completion_method)
     result, seconds = _per_sample(ctx, "optimisation", lambda k, s: optimize_sequence(
         body, sdf, pre.floor, motions[k].pose, motions[k].global_orient, motions[k].transl, motions[k].anchor_frames,
         motions[k].fps, config.optim, enabled=config.optimize, held_pose=held), motions)
