@@ -204,11 +204,15 @@ def corpus_build(
     minutes: float = typer.Option(DEFAULT_CORPUS.minutes_per_room, "--minutes", help="Minutes of motion per room."),
     episode: float = typer.Option(DEFAULT_CORPUS.episode_s, "--episode", help="Seconds per continuous sequence."),
     cache: str = typer.Option(None, "--cache", help="Scene cache root (default: OUT/cache)."),
+    settle_transitions: bool = typer.Option(DEFAULT_CORPUS.settle_transitions, "--settle-transitions",
+                                            help="Settle squatting and sitting down and getting up onto the "
+                                                 "support (feet out of the floor); off for the shipped models."),
 ) -> None:
     """Build the corpus: rooms, people moving in them (30 fps, labelled), parquet split by room."""
     from scenemotion.datasets.corpus.build import build_corpus
 
-    config = DEFAULT_CORPUS.replace(rooms=rooms, seed=seed, minutes_per_room=minutes, episode_s=episode)
+    config = DEFAULT_CORPUS.replace(rooms=rooms, seed=seed, minutes_per_room=minutes, episode_s=episode,
+                                    settle_transitions=settle_transitions)
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                   TimeElapsedColumn(), console=err_console, disable=not err_console.is_terminal) as progress:
         task = progress.add_task("rooms", total=rooms)

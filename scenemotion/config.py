@@ -165,6 +165,10 @@ class CorpusConfig(_Config):
     mocap: bool = True  #: add the CMU clips (train split) when their folder exists
     mocap_folder: str = "/usr/share/assimp/models/BVH"  #: Debian package assimp-testmodels
     max_joint_speed_mps: float = 5.0  #: mocap frames faster than this are cut out
+    #: squatting down, sitting down on a chair and getting up from either settled onto the support under them
+    #: (the blend sinks the feet up to 11 cm into the floor half way down: docs/design.md, "Body and corpus");
+    #: off by default, as the shipped checkpoints were trained without it and retraining on it measured worse
+    settle_transitions: bool = False
 
     def __post_init__(self) -> None:
         if self.rooms < 1 or self.minutes_per_room <= 0 or self.episode_s <= 0:

@@ -18,6 +18,7 @@ from scenemotion.pipeline.request import RoomJob
 #: per-sample metrics a room's artifact shows: (report key, column, format)
 ROOM_COLUMNS = (("frames", "frames", "{:d}"), ("non_collision", "non-collision", "{:.4f}"),
                 ("contact_2cm", "contact 2 cm", "{:.3f}"), ("floating_frames", "floating", "{:.3f}"),
+                ("unsupported_frames", "unsupported", "{:.3f}"),
                 ("deep_penetration", "deep 5 cm", "{:.3f}"), ("max_vertex_move_m", "max move m", "{:.3f}"),
                 ("stance_skate_mps", "skate m/s", "{:.3f}"))
 

@@ -210,6 +210,39 @@ def test_getting_onto_and_off_a_bed_keeps_the_body_on_its_support(corpus, meshes
     assert worst["float"] <= 0.05 and worst["depth"] <= 0.022 and worst["feet_up_off_bed"] == 0, worst
 
 
+def _transition_depths(corpus, scenes, body) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame of squatting down, sitting down on a chair and getting up from either (procedural): how deep
+    the deepest vertex is in the scene and how far the nearest one is from it."""
+    labels = ("stand_to_squat", "squat_to_stand", "stand_to_sit", "sit_to_stand")
+    rows = np.flatnonzero(np.isin(corpus.action, labels) & (corpus.source == "procedural"))
+    assert len(rows) > 0
+    with torch.no_grad():
+        verts = body(torch.tensor(corpus.pose[rows]), torch.tensor(corpus.global_orient[rows]),
+                     torch.tensor(corpus.transl[rows])).vertices.numpy()
+    depth, gap = [], []
+    for room in np.unique(corpus.room_id[rows]):
+        here = corpus.room_id[rows] == room
+        sdf = scenes[room][0].sdf.query(verts[here])
+        depth.append(-sdf.min(axis=1))
+        gap.append(np.abs(sdf).min(axis=1))
+    return np.concatenate(depth), np.concatenate(gap)
+
+
+@pytest.mark.slow  # builds a second small corpus (30-40 s): `make test-slow` (CI) runs it
+def test_settled_transitions_keep_the_feet_out_of_the_floor(built, corpus, scenes, body):
+    """`settle_transitions`: squatting down, sitting down on a chair and getting up keep every vertex within
+    2 cm of the scene's surface (the placements' own limit; + 2 mm for the float32 codes) and the nearest one
+    on the floor or the seat (5 cm: the SDF grid). The default blend eases the pelvis down in a straight line
+    while the knees bend as the slerp goes: half way down, the feet are up to 11 cm into the floor."""
+    root, cache, _ = built
+    build_corpus(SMALL.replace(settle_transitions=True), root / "settled", cache_root=cache)
+    depth, gap = _transition_depths(load_corpus(root / "settled"), scenes, body)
+    assert depth.max() <= 0.022, f"{(depth > 0.022).sum()} of {len(depth)} frames deeper, deepest {depth.max():.3f} m"
+    assert gap.max() <= 0.05, f"a frame {gap.max():.3f} m off every surface"
+    default, _ = _transition_depths(corpus, scenes, body)
+    assert default.max() > 0.05  # the default corpus (the shipped models' data) sinks
+
+
 def test_every_action_is_in_train_and_test_and_no_room_is_in_both(corpus):
     for split in ("train", "test"):
         actions = set(corpus.action[corpus.split == split])
@@ -249,6 +282,15 @@ def test_manifest_counts_match_the_stored_frames(built, corpus):
     for split in ("train", "test"):
         labels, counts = np.unique(corpus.action[corpus.split == split], return_counts=True)
         assert manifest["label_counts"][split] == dict(zip(labels.tolist(), counts.tolist()))
+    # the digest covers what the frames are, not only how many: a corpus built by a changed generator (the
+    # same rooms and counts, other motion) had the same digest, and caches keyed by it served the old one
+    from scenemotion.digest import sha256_file, sha256_json
+    from scenemotion.io.corpus import room_file
+
+    for room in manifest["rooms"]:
+        split = room["split"]
+        assert room["frames_sha256"] == sha256_file(room_file(root / "a", split, room["room_id"]))
+    assert manifest["digest"] == sha256_json({k: v for k, v in manifest.items() if k != "digest"})
 
 
 def test_cmu_mocap_is_in_the_train_split_only_and_counted_in_the_manifest(built, corpus):

@@ -9,9 +9,17 @@ import torch
 
 from scenemotion.anchors.optimize import optimize_anchors
 from scenemotion.anchors.sample import body_arms
+from scenemotion.body.base import carrier_mask
 from scenemotion.body.pose_code import encode
 from scenemotion.config import DEFAULT_ANCHORS
-from scenemotion.metrics.support import floating_frames, largest_vertex_move_m, limb_support
+from scenemotion.metrics.support import (
+    BELOW_PROBE_M,
+    floating_frames,
+    held_from_below,
+    largest_vertex_move_m,
+    limb_support,
+    unsupported_frames,
+)
 from scenemotion.pipeline.quality import resting_ends
 
 BED_Z = 0.5
@@ -100,3 +108,30 @@ def test_floating_frames_and_the_largest_vertex_move() -> None:
     v[2, 1] = [0.0, 0.35, 0.0]
     assert largest_vertex_move_m(v) == pytest.approx(0.3)
     assert largest_vertex_move_m(v[:1]) == 0.0
+
+
+def _floor_and_bed(points: np.ndarray, bed_front_y: float) -> np.ndarray:
+    """The SDF of a floor (z = 0) and a 0.5 m high bed reaching up to y = `bed_front_y` (points (..., 3))."""
+    lo, hi = np.array([-1.0, bed_front_y - 2.0, 0.0]), np.array([1.0, bed_front_y, 0.5])
+    q = np.maximum(lo - points, points - hi)
+    box = np.where(q.max(-1) > 0, np.linalg.norm(np.maximum(q, 0), axis=-1), q.max(-1))
+    return np.minimum(box, points[..., 2])
+
+
+def test_a_body_with_its_toes_on_a_beds_side_is_unsupported_but_not_floating(body) -> None:
+    """Squatting beside a bed with the feet 8 cm up and the toes pressed to the bed's side, a body touches the
+    bed (not floating) but nothing under it holds it (unsupported); on the floor it is held."""
+    rest = body(*body.rest_inputs(1)).vertices[0].detach().numpy()
+    up = rest + [0.0, 0.0, 0.08]
+    front = float(up[up[:, 2] < 0.23, 1].min())  # the rest body faces -y: the toes touch a bed in front of them
+    frames = np.stack([rest, up])
+    sdf = _floor_and_bed(frames, front)
+    above = _floor_and_bed(frames + [0.0, 0.0, BELOW_PROBE_M], front)
+    assert floating_frames(sdf) == 0.0  # the toes touch the bed in both frames
+    held = held_from_below(sdf, above)
+    carriers = carrier_mask(body).numpy()
+    assert held[0, carriers].any() and not held[1, carriers].any()
+    assert unsupported_frames(held, carriers) == pytest.approx(0.5)
+    hands_only = np.zeros_like(held)  # only the hands held (a hand on a bed's top): nothing carries the body
+    hands_only[:, ~carriers] = True
+    assert unsupported_frames(hands_only, carriers) == 1.0

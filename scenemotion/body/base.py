@@ -165,6 +165,14 @@ class BodyModel(torch.nn.Module, abc.ABC):
                 f"faces={int(self.faces.shape[0])}, joints={self.num_joints}, pose_dim={self.pose_dim}")
 
 
+def carrier_mask(body: BodyModel) -> Tensor:
+    """`(V,)` bool: the vertices that can carry the body — all but the hands. In these actions a hand does not
+    hold a person up: a hand touching a bed's side while the feet hover is no support."""
+    carries = torch.ones(body.num_vertices, dtype=torch.bool, device=body.device)
+    carries[body.parts["hands"]] = False
+    return carries
+
+
 def posed_body(body: BodyModel, pose: np.ndarray, global_orient: np.ndarray, transl: np.ndarray,
                batch: int = 512) -> tuple[np.ndarray, np.ndarray]:
     """(joints (T, J, 3), vertices (T, V, 3)) of a motion `(T, ...)` as float32 numpy, posed `batch` frames at

@@ -33,7 +33,8 @@ from scenemotion.pipeline.populate import populate
 from scenemotion.pipeline.results import SampleResult
 
 #: frame-weighted shares pooled over samples (keys of a sample's report metrics)
-FRAME_SHARES = ("non_collision", "deep_penetration", "outside_room", "floating_frames", "contact_2cm")
+FRAME_SHARES = ("non_collision", "deep_penetration", "outside_room", "floating_frames", "unsupported_frames",
+                "contact_2cm")
 
 
 def room_actions(room: LoadedRoom, actions: Sequence[str]) -> tuple[str, ...]:

@@ -26,7 +26,7 @@ from scenemotion.io.npz import write_npz
 from scenemotion.pipeline.models import PipelineModels, load_pipeline_models
 from scenemotion.threads import single_thread
 
-FORMAT = "scenemotion.evaluation.part/2"  #: 2: Table 3 FD by action; held pose features
+FORMAT = "scenemotion.evaluation.part/3"  #: 2: Table 3 FD by action; held pose features; 3: unsupported frames
 
 
 def load_eval_models(settings: EvalSettings) -> PipelineModels:

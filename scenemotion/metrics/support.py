@@ -3,6 +3,10 @@ an anchor (docs/design.md, "Metrics"). Pure numpy on body vertices and the scene
 
 - floating frame: no body vertex within `FLOATING_M` (3 cm) of any surface — a person always touches
   the floor, a seat or a bed.
+- unsupported frame: no vertex that can carry the body (all but the hands) within `FLOATING_M` of a surface that
+  lies under it (the SDF grows by `BELOW_DROP_M` over `BELOW_PROBE_M` straight up: a floor, a seat, a bed's
+  top — not a bed's side or a wall; read upwards, since a thin slab's SDF on a 5 cm grid barely falls into it). Stricter than floating: a body squatting beside a bed with its feet 8 cm
+  up and one pressed to the bed's side touches the bed, but nothing holds it.
 - largest vertex move: the largest distance one vertex travels between two consecutive frames (a flip
   or a snap shows as tens of centimetres).
 - limb support at an anchor: each limb end that should rest on something (lying: feet, hands, head and
@@ -19,6 +23,10 @@ from scipy.spatial import cKDTree
 
 FLOATING_M = 0.03
 RESTING_M = 0.10
+#: a surface lies under a point when the SDF grows by at least `BELOW_DROP_M` over `BELOW_PROBE_M` straight up
+#: (its normal points up by 40° or more)
+BELOW_PROBE_M = 0.03
+BELOW_DROP_M = 0.02
 
 
 def floating_per_frame(sdf: np.ndarray, threshold_m: float = FLOATING_M) -> np.ndarray:
@@ -29,6 +37,25 @@ def floating_per_frame(sdf: np.ndarray, threshold_m: float = FLOATING_M) -> np.n
 def floating_frames(sdf: np.ndarray, threshold_m: float = FLOATING_M) -> float:
     """Share of frames (0–1) in which the body touches nothing (`floating_per_frame`); 0 for no frames."""
     per = floating_per_frame(sdf, threshold_m)
+    return float(per.mean()) if len(per) else 0.0
+
+
+def held_from_below(sdf: np.ndarray, sdf_above: np.ndarray, threshold_m: float = FLOATING_M) -> np.ndarray:
+    """`(...)` bool: vertices within `threshold_m` of a surface that lies under them, from the SDF at each vertex
+    (`sdf`) and `BELOW_PROBE_M` straight above it (`sdf_above`, same shape)."""
+    sdf, sdf_above = np.asarray(sdf), np.asarray(sdf_above)
+    return (sdf <= threshold_m) & (sdf_above >= sdf + BELOW_DROP_M)
+
+
+def unsupported_per_frame(held: np.ndarray, carriers: np.ndarray) -> np.ndarray:
+    """(T,) bool: frames in which no carrying vertex (`carriers (V,)` bool) is held from below (`held (T, V)`,
+    `held_from_below`)."""
+    return ~np.asarray(held)[:, np.asarray(carriers, bool)].any(axis=1)
+
+
+def unsupported_frames(held: np.ndarray, carriers: np.ndarray) -> float:
+    """Share of frames (0–1) in which nothing holds the body up (`unsupported_per_frame`); 0 for no frames."""
+    per = unsupported_per_frame(held, carriers)
     return float(per.mean()) if len(per) else 0.0
 
 

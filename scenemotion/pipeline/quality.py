@@ -12,7 +12,7 @@ import numpy as np
 from scenemotion.anchors.actions import ALLOWED_LABELS
 from scenemotion.anchors.placement import SceneContext
 from scenemotion.anchors.sample import Anchors
-from scenemotion.body.base import BodyModel, posed_body
+from scenemotion.body.base import BodyModel, carrier_mask, posed_body
 from scenemotion.body.parts import limb_vertices
 from scenemotion.completion.inference import CompletedMotion
 from scenemotion.config import PopulateConfig
@@ -27,7 +27,15 @@ from scenemotion.metrics.physical import (
     outside_room,
     outside_room_per_frame,
 )
-from scenemotion.metrics.support import floating_frames, largest_vertex_move_m, limb_support
+from scenemotion.metrics.support import (
+    BELOW_PROBE_M,
+    FLOATING_M,
+    floating_frames,
+    held_from_below,
+    largest_vertex_move_m,
+    limb_support,
+    unsupported_frames,
+)
 from scenemotion.optimize.motion import FinalMotion, detect_stance, foot_skate_m
 from scenemotion.optimize.retime import map_frames, nearest_frames, resample
 from scenemotion.pipeline.models import PipelineModels
@@ -39,6 +47,17 @@ def sdf_of_vertices(scene: PreprocessedScene, vertices: np.ndarray, stride: int 
     """Scene SDF (T, V') at every `stride`-th body vertex of each frame (T, V, 3)."""
     v = vertices[:, ::stride]
     return scene.sdf.query(v.reshape(-1, 3)).reshape(v.shape[:2])
+
+
+def held_vertices(scene: PreprocessedScene, vertices: np.ndarray, sdf: np.ndarray) -> np.ndarray:
+    """(T, V) bool: vertices `(T, V, 3)` held from below (`metrics.support.held_from_below`); the SDF over a
+    vertex is read only where the vertex is near enough to a surface to be held (`sdf (T, V)` at them)."""
+    held = np.zeros(sdf.shape, bool)
+    near = sdf <= FLOATING_M
+    if near.any():
+        above = vertices[near] + np.array([0.0, 0.0, BELOW_PROBE_M])
+        held[near] = held_from_below(sdf[near], scene.sdf.query(above))
+    return held
 
 
 def frame_measures(scene: PreprocessedScene, vertices: np.ndarray, sdf: np.ndarray | None = None,
@@ -78,6 +97,8 @@ def motion_quality(scene: PreprocessedScene, body: BodyModel, transl: np.ndarray
         "contact": round(float(contact(sdf)), 5),
         "contact_2cm": round(float(contact(sdf, threshold=0.02)), 5),
         "floating_frames": round(floating_frames(sdf), 5),
+        "unsupported_frames": round(unsupported_frames(held_vertices(scene, vertices, sdf),
+                                                       carrier_mask(body).numpy()), 5),
         "max_vertex_move_m": round(largest_vertex_move_m(vertices), 5),
         "penetration_mean_m": round(float(np.clip(-sdf, 0, None).mean()), 6),
         "penetration_max_m": round(float(np.clip(-sdf, 0, None).max()), 5),

@@ -95,22 +95,23 @@ def build_corpus(config: CorpusConfig, out: str | Path, cache_root: str | Path |
         t2 = time.perf_counter()
         table = room_frames(pre, load_furniture(files.furniture), poser, plan, config)
         t3 = time.perf_counter()
-        write_room(out, table, meta)
+        frames_file = write_room(out, table, meta)
         for step, seconds in (("rooms", t1 - t0), ("preprocess", t2 - t1), ("motion", t3 - t2),
                               ("write", time.perf_counter() - t3)):
             timings[step] += seconds
         counts[plan.split].update(table.actions.tolist())
         rooms_doc.append({"room_id": plan.room_id, "kind": plan.kind, "seed": plan.seed, "split": plan.split,
                           "frames": int(len(table.frames)), "mesh_sha256": sha256_file(files.mesh),
-                          "used_primitives": files.used_primitives})
+                          "frames_sha256": sha256_file(frames_file), "used_primitives": files.used_primitives})
     sources = {"procedural": sum(r["frames"] for r in rooms_doc)}
     if config.mocap:
         t0 = time.perf_counter()
         for table in mocap_tables(poser, config):
-            write_room(out, table, meta)
+            frames_file = write_room(out, table, meta)
             counts["train"].update(table.actions.tolist())
             rooms_doc.append({"room_id": table.room_id, "kind": "mocap", "seed": None, "split": "train",
-                              "frames": int(len(table.frames)), "source": table.source})
+                              "frames": int(len(table.frames)), "frames_sha256": sha256_file(frames_file),
+                              "source": table.source})
             sources[table.source] = sources.get(table.source, 0) + int(len(table.frames))
         timings["mocap"] = time.perf_counter() - t0
     _check_coverage(counts)
@@ -118,7 +119,7 @@ def build_corpus(config: CorpusConfig, out: str | Path, cache_root: str | Path |
                 "rooms": rooms_doc, "label_counts": {k: dict(sorted(v.items())) for k, v in counts.items()},
                 "frames": sum(r["frames"] for r in rooms_doc), "sources": sources,
                 "body": meta["body"]}
-    manifest["digest"] = sha256_json(manifest)
+    manifest["digest"] = sha256_json(manifest)  # the frames' sha256 in it: a generator change shows in the digest
     write_json_atomic(out / MANIFEST, manifest)
     if on_progress:
         on_progress("done", len(plans), len(plans))
@@ -128,7 +129,7 @@ def build_corpus(config: CorpusConfig, out: str | Path, cache_root: str | Path |
 def room_frames(pre, layout, poser: Poser, plan: RoomPlan, config: CorpusConfig) -> FrameTable:
     """All episodes of one room as a FrameTable (pose code, 6D orientation, joints, penetration per frame)."""
     rng = np.random.default_rng([config.seed, plan.seed])
-    episodes = RoomEpisodes(pre, layout, poser, fps=config.fps)
+    episodes = RoomEpisodes(pre, layout, poser, fps=config.fps, settle_transitions=config.settle_transitions)
     total = config.minutes_per_room * 60.0
     parts = []
     k = 0

@@ -107,8 +107,9 @@ class RoomEpisodes:
     """Generates episodes in one preprocessed room with its furniture layout."""
 
     def __init__(self, pre: PreprocessedScene, layout: FurnitureLayout, poser: Poser, fps: float = 30.0,
-                 body_radius_m: float = 0.2) -> None:
+                 body_radius_m: float = 0.2, settle_transitions: bool = False) -> None:
         self.pre, self.layout, self.poser, self.fps = pre, layout, poser, fps
+        self.settle_transitions = settle_transitions
         self.floor = pre.floor
         self.floor_z = pre.floor.floor_z
         self.body_radius_m = body_radius_m
@@ -214,8 +215,13 @@ class RoomEpisodes:
 
     def _transition_to(self, track: Track, target: State, label: str, rng: np.random.Generator,
                        seconds: tuple[float, float]) -> None:
-        """Blend from the last frame into `target` (slerp turns the short way round)."""
-        track.add(*blend(track.last, target, self._seconds(rng, *seconds)), label)
+        """Blend from the last frame into `target` (slerp turns the short way round); with `settle_transitions`
+        every frame is settled onto the support under it: the pelvis eased down in a straight line over knees
+        that bend as the slerp goes sinks the feet up to 11 cm into the floor half way down to a squat or a
+        chair."""
+        n = self._seconds(rng, *seconds)
+        frames = self._settled_blend(track.last, target, n) if self.settle_transitions else blend(track.last, target, n)
+        track.add(*frames, label)
 
     def _hold(self, track: Track, state: State, seconds: tuple[float, float], label: str,
               rng: np.random.Generator) -> None:
@@ -242,7 +248,7 @@ class RoomEpisodes:
             sit = State(local, placement.root, placement.transl)
             self._transition_to(track, sit, "stand_to_sit", rng, (1.0, 1.4))
             self._hold(track, sit, (2.0, 6.0), "sit", rng)
-            return self._stand_up_to(track, approach, yaw, rng, "sit_to_stand")
+            return self._stand_up_to(track, approach, yaw, rng, "sit_to_stand", settled=self.settle_transitions)
         if kind == "lie" and self.beds:
             return self._lie(track, self.beds[rng.integers(len(self.beds))], rng)
         if kind in ("squat", "stand"):
@@ -259,7 +265,7 @@ class RoomEpisodes:
                 return False
             self._transition_to(track, squat, "stand_to_squat", rng, (0.8, 1.2))
             self._hold(track, squat, (1.5, 4.0), "squat", rng)
-            return self._stand_up_to(track, spot, yaw, rng, "squat_to_stand")
+            return self._stand_up_to(track, spot, yaw, rng, "squat_to_stand", settled=self.settle_transitions)
         return False
 
     def _lie(self, track: Track, item: FurnitureItem, rng: np.random.Generator) -> bool:
