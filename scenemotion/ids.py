@@ -25,7 +25,8 @@ STAGES = ("preprocess", "anchors", "planning", "completion", "optimisation", "ex
 #: preprocess 2: the room's free space (outside of the room solid)
 #: completion 2, export 2: frames labelled with the transitions; skinned motion.glb, room.glb, motion.bvh
 #: completion 3, optimisation 2: features no training motion varies at their training value, and held
-STAGE_VERSIONS = {"preprocess": 2, "anchors": 1, "planning": 1, "completion": 3, "optimisation": 2, "export": 2}
+#: export 3: report.json gains unsupported_frames
+STAGE_VERSIONS = {"preprocess": 2, "anchors": 1, "planning": 1, "completion": 3, "optimisation": 2, "export": 3}
 
 
 def scene_id_of(scene: str | Path) -> str:

@@ -236,6 +236,7 @@ def test_settled_transitions_keep_the_feet_out_of_the_floor(built, corpus, scene
     while the knees bend as the slerp goes: half way down, the feet are up to 11 cm into the floor."""
     root, cache, _ = built
     build_corpus(SMALL.replace(settle_transitions=True), root / "settled", cache_root=cache)
+    assert read_manifest(root / "settled")["digest"] != read_manifest(root / "a")["digest"]  # other frames
     depth, gap = _transition_depths(load_corpus(root / "settled"), scenes, body)
     assert depth.max() <= 0.022, f"{(depth > 0.022).sum()} of {len(depth)} frames deeper, deepest {depth.max():.3f} m"
     assert gap.max() <= 0.05, f"a frame {gap.max():.3f} m off every surface"

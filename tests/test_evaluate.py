@@ -188,8 +188,14 @@ def test_settings_digest_counts_and_checks() -> None:
     for bad in ({"motions_per_pair": 1}, {"tables": ("anchors", "speed")}, {"opt_pairs": 99}, {"kmeans_k": 0}):
         with pytest.raises(ConfigError):
             EvalSettings(**bad)
+    from scenemotion.evaluation.room_eval import FORMAT
+
     with pytest.raises(ConfigError, match="different evaluation settings"):
-        aggregate([{"kind": "room", "settings_digest": "a"}, {"kind": "room", "settings_digest": "b"}])
+        aggregate([{"format": FORMAT, "kind": "room", "settings_digest": "a"},
+                   {"format": FORMAT, "kind": "room", "settings_digest": "b"}])
+    # a part written by older code lacks measures the pooling reads: refused with what to do, not a KeyError
+    with pytest.raises(ConfigError, match="evaluate again into a fresh --out"):
+        aggregate([{"format": "scenemotion.evaluation.part/2", "kind": "room", "settings_digest": "a"}])
 
 
 @pytest.mark.slow  # the default run stays under 10 minutes; CI runs it (make test-slow)

@@ -130,8 +130,27 @@ def test_a_body_with_its_toes_on_a_beds_side_is_unsupported_but_not_floating(bod
     assert floating_frames(sdf) == 0.0  # the toes touch the bed in both frames
     held = held_from_below(sdf, above)
     carriers = carrier_mask(body).numpy()
+    assert 0 < (~carriers).sum() == len(body.parts["hands"])  # the hands, and only they, carry nothing
     assert held[0, carriers].any() and not held[1, carriers].any()
     assert unsupported_frames(held, carriers) == pytest.approx(0.5)
     hands_only = np.zeros_like(held)  # only the hands held (a hand on a bed's top): nothing carries the body
-    hands_only[:, ~carriers] = True
+    hands_only[:, body.parts["hands"].numpy()] = True
     assert unsupported_frames(hands_only, carriers) == 1.0
+
+
+def test_held_vertices_read_the_sdf_over_the_near_vertices_as_over_all_of_them(body) -> None:
+    """`pipeline.quality.held_vertices` reads the SDF over a vertex only where it is near a surface; the result
+    equals `held_from_below` on every vertex."""
+    from types import SimpleNamespace
+
+    from scenemotion.pipeline.quality import held_vertices
+
+    rest = body(*body.rest_inputs(1)).vertices[0].detach().numpy()
+    frames = np.stack([rest, rest + [0.0, 0.0, 0.08], rest + [0.0, 0.0, 0.02]])
+    front = float(frames[1][frames[1][:, 2] < 0.23, 1].min())
+    scene = SimpleNamespace(sdf=SimpleNamespace(query=lambda p: _floor_and_bed(np.asarray(p), front)))
+    sdf = _floor_and_bed(frames, front)
+    everywhere = held_from_below(sdf, _floor_and_bed(frames + [0.0, 0.0, BELOW_PROBE_M], front))
+    held = held_vertices(scene, frames, sdf)
+    np.testing.assert_array_equal(held, everywhere)
+    assert held[0].any() and not held[1].any() and held[2].any()  # on the floor, 8 cm up, 2 cm up

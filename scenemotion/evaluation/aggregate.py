@@ -38,6 +38,12 @@ def aggregate(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
         raise ConfigError("aggregate: no room parts; evaluate at least one room (evaluate_room)")
     if len(refs) > 1:
         raise ConfigError(f"aggregate: {len(refs)} reference parts; pass at most one (evaluate_reference)")
+    from scenemotion.evaluation.room_eval import FORMAT as PART_FORMAT
+
+    stale = sorted({str(p.get("format")) for p in parts if p.get("format") != PART_FORMAT})
+    if stale:
+        raise ConfigError(f"aggregate: parts of format {', '.join(stale)} (this code writes {PART_FORMAT}); they lack "
+                          "measures it pools — evaluate again into a fresh --out, or delete the old rooms/*.part.json")
     digests = {p["settings_digest"] for p in parts}
     if len(digests) > 1:
         raise ConfigError(f"aggregate: parts come from different evaluation settings ({', '.join(sorted(digests))}); "

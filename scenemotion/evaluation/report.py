@@ -220,7 +220,7 @@ def plausibility_markdown(p: dict[str, Any], s: dict[str, Any]) -> list[str]:
             ["frames with a vertex outside the room", f"{pct(p['outside_room'])} %"],
             ["floating frames (no vertex within 3 cm)", f"{pct(p['floating_frames'])} %"],
             ["unsupported frames (nothing under the body within 3 cm, hands aside)",
-             f"{pct(p['unsupported_frames'])} %" if "unsupported_frames" in p else "—"],
+             f"{pct(p['unsupported_frames'])} %" if "unsupported_frames" in p else "–"],
             ["contact within 2 cm (per frame)", f"{pct(p['contact_2cm'])} %"],
             ["largest vertex move per frame (m)", f"{fmt(p['max_vertex_move_m'], 3)} (median over samples "
                                                    f"{fmt(p['median_max_vertex_move_m'], 3)})"]]

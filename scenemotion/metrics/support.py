@@ -5,8 +5,9 @@ an anchor (docs/design.md, "Metrics"). Pure numpy on body vertices and the scene
   the floor, a seat or a bed.
 - unsupported frame: no vertex that can carry the body (all but the hands) within `FLOATING_M` of a surface that
   lies under it (the SDF grows by `BELOW_DROP_M` over `BELOW_PROBE_M` straight up: a floor, a seat, a bed's
-  top — not a bed's side or a wall; read upwards, since a thin slab's SDF on a 5 cm grid barely falls into it). Stricter than floating: a body squatting beside a bed with its feet 8 cm
-  up and one pressed to the bed's side touches the bed, but nothing holds it.
+  top — not a bed's side or a wall; read upwards, since a thin slab's SDF on a 5 cm grid barely falls into
+  it). Another question than floating: a body squatting beside a bed with its feet 8 cm up and one pressed to
+  the bed's side touches the bed, but nothing holds it.
 - largest vertex move: the largest distance one vertex travels between two consecutive frames (a flip
   or a snap shows as tens of centimetres).
 - limb support at an anchor: each limb end that should rest on something (lying: feet, hands, head and
@@ -24,7 +25,7 @@ from scipy.spatial import cKDTree
 FLOATING_M = 0.03
 RESTING_M = 0.10
 #: a surface lies under a point when the SDF grows by at least `BELOW_DROP_M` over `BELOW_PROBE_M` straight up
-#: (its normal points up by 40° or more)
+#: (its normal within about 48° of straight up)
 BELOW_PROBE_M = 0.03
 BELOW_DROP_M = 0.02
 
