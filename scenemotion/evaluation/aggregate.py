@@ -16,6 +16,7 @@ import scenemotion.evaluation.paths_table as paths_table
 import scenemotion.evaluation.plausibility_table as plausibility_table
 from scenemotion.errors import ConfigError
 from scenemotion.evaluation.paper import paper_numbers
+from scenemotion.evaluation.room_eval import FORMAT as PART_FORMAT
 from scenemotion.evaluation.stats import RunningGaussian, StageTimer
 
 FORMAT = "scenemotion.evaluation/1"
@@ -38,8 +39,6 @@ def aggregate(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
         raise ConfigError("aggregate: no room parts; evaluate at least one room (evaluate_room)")
     if len(refs) > 1:
         raise ConfigError(f"aggregate: {len(refs)} reference parts; pass at most one (evaluate_reference)")
-    from scenemotion.evaluation.room_eval import FORMAT as PART_FORMAT
-
     stale = sorted({str(p.get("format")) for p in parts if p.get("format") != PART_FORMAT})
     if stale:
         raise ConfigError(f"aggregate: parts of format {', '.join(stale)} (this code writes {PART_FORMAT}); they lack "

@@ -207,10 +207,14 @@ class RoomEpisodes:
         if stand is None:
             return False
         n = self._seconds(rng, 0.9, 1.3)
-        track.add(*(self._settled_blend(track.last, stand, n) if settled else blend(track.last, stand, n)), label)
+        track.add(*self._blend(track.last, stand, n, settled), label)
         return True
 
-    def _settled_blend(self, a: State, b: State, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _blend(self, a: State, b: State, n: int, settled: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`n` frames from a to b (`blend`), each settled onto the support under it when `settled`
+        (`bedside.settled_blend`)."""
+        if not settled:
+            return blend(a, b, n)
         return settled_blend(self.poser, self.pre.sdf, (a.local, a.root, a.transl), (b.local, b.root, b.transl), n)
 
     def _transition_to(self, track: Track, target: State, label: str, rng: np.random.Generator,
@@ -219,9 +223,7 @@ class RoomEpisodes:
         every frame is settled onto the support under it: the pelvis eased down in a straight line over knees
         that bend as the slerp goes sinks the feet up to 11 cm into the floor half way down to a squat or a
         chair."""
-        n = self._seconds(rng, *seconds)
-        frames = self._settled_blend(track.last, target, n) if self.settle_transitions else blend(track.last, target, n)
-        track.add(*frames, label)
+        track.add(*self._blend(track.last, target, self._seconds(rng, *seconds), self.settle_transitions), label)
 
     def _hold(self, track: Track, state: State, seconds: tuple[float, float], label: str,
               rng: np.random.Generator) -> None:
@@ -293,7 +295,7 @@ class RoomEpisodes:
         approach, yaw = arrived
         own = rng.spawn(1)[0]
         lie = State(lie_local, lie_placement.root, lie_placement.transl)
-        track.add(*self._settled_blend(track.last, edge, self._seconds(rng, 1.0, 1.4)), "stand_to_sit")
+        track.add(*self._blend(track.last, edge, self._seconds(rng, 1.0, 1.4), True), "stand_to_sit")
         self._hold(track, edge, (0.4, 1.0), "sit", own)
         down = lie_down(self.poser, self.pre.sdf, (edge.local, edge.root, edge.transl),
                         (lie.local, lie.root, lie.transl), own, self.fps)
