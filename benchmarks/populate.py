@@ -1,11 +1,11 @@
 """Throughput of `populate` end to end (frames per second on one core) and the quality it buys, for this tree
 and for a baseline git ref side by side, in one run.
 
-    python benchmarks/populate.py [--baseline eaee205] [--unseen 3] [--samples 2] [--repeat 3]
+    python benchmarks/populate.py [--baseline eaee205] [--unseen 3] [--scans 1] [--samples 2] [--repeat 3]
                                   [--threads 1] [--corpus DIR] [--keep DIR] [--config JSON]
 
-Rooms: the three sample rooms (data/scenes) and `--unseen` make-room rooms the training corpus never used
-(seeds 100…); actions sit,lie,stand (lie left out where a room has neither bed nor sofa), `--samples`
+Rooms: the three sample rooms (data/scenes), `--unseen` make-room rooms the training corpus never used
+(seeds 100…) and the scan-like shells of the first `--scans` of them (one-sided, holed, noisy: `make-room --scan`); actions sit,lie,stand (lie left out where a room has neither bed nor sofa), `--samples`
 samples per room, default outputs (preview, GLB, BVH), preprocessing cached (an untimed warm-up per room).
 Each code runs in its own process (the baseline from a `git worktree` of `--baseline`; its checkpoints are
 those of that ref), one torch thread, models loaded once; a run is one room × one seed, timed whole;
@@ -111,9 +111,10 @@ def optimise_worker(args: argparse.Namespace) -> None:
 
 # ---- the parent: rooms, the two codes, quality on one ruler -----------------------------------------------
 
-def make_rooms(n_unseen: int, folder: Path) -> list[dict]:
+def make_rooms(n_unseen: int, folder: Path, n_scans: int = 0) -> list[dict]:
     sys.path.insert(0, str(ROOT))
     from scenemotion.datasets.rooms import make_room
+    from scenemotion.datasets.scan import scan_room
     from scenemotion.io.layout import load_furniture
 
     rooms = [{"name": p.stem, "mesh": str(p), "actions": ["sit", "lie", "stand"]}
@@ -124,6 +125,9 @@ def make_rooms(n_unseen: int, folder: Path) -> list[dict]:
         labels = {item.label for item in load_furniture(files.furniture).items}
         actions = [a for a in ("sit", "lie", "stand") if a != "lie" or labels & {"bed", "sofa"}]
         rooms.append({"name": f"{kind}_{seed}", "mesh": str(files.mesh), "actions": actions})
+        if i < n_scans:  # the same room as a scan: one-sided, holed, noisy (`make-room --scan`)
+            scan = scan_room(files.mesh, folder, seed)
+            rooms.append({"name": Path(scan.mesh).stem, "mesh": str(scan.mesh), "actions": actions})
     return rooms
 
 
@@ -270,6 +274,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--baseline", default="eaee205", help="git ref of the code to compare with ('' to skip)")
     ap.add_argument("--unseen", type=int, default=3, help="make-room rooms never used in training (seeds 100…)")
+    ap.add_argument("--scans", type=int, default=1, help="... of which this many also as scan-like shells")
     ap.add_argument("--samples", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1)
@@ -288,7 +293,7 @@ def main() -> None:
 
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="populate_bench_"))
     work.mkdir(parents=True, exist_ok=True)
-    rooms = make_rooms(args.unseen, work / "rooms")
+    rooms = make_rooms(args.unseen, work / "rooms", args.scans)
     rooms_json = work / "rooms.json"
     rooms_json.write_text(json.dumps(rooms))
     codes, same_inputs = {}, {}

@@ -401,6 +401,8 @@ class MotionOptimConfig(_Config):
     penetration_contact_tolerance_m: float = 0.02  #: buttocks and back may sink this far into seats and beds
     scene_vertices_per_frame: int = 96  #: the scene terms read this many vertices per frame, those nearest a surface (0: all)
     active_refresh_steps: int = 10  #: ... chosen anew every this many Adam steps
+    window_margin_frames: int = 12  #: the steps pose only the frames within this many of one that needs work (0: all frames; `optimize.windows`)
+    window_depth_m: float = 0.001  #: ... a frame with a vertex deeper than this past its tolerance needs work
     settle_margin_m: float = 0.01  #: after optimising, a floating body comes down to this gap (`settle_onto_support`; 0: off)
     residual_sigma_frames: float = 2.0  #: residuals are smoothed in time by a Gaussian of this sigma (0: per frame)
     pin_anchors: bool = True  #: anchor frames keep their input exactly (else only the w_anchor term holds them)
@@ -413,10 +415,12 @@ class MotionOptimConfig(_Config):
         if (self.iterations < 0 or not self.lr > 0 or self.penetration_vertex_stride < 1
                 or self.penetration_contact_tolerance_m < 0 or self.stance_speed_mps < 0
                 or self.residual_sigma_frames < 0 or self.scene_vertices_per_frame < 0 or self.active_refresh_steps < 1
-                or self.settle_margin_m < 0 or self.anchor_taper_frames < 0 or self.retime_max_move_m < 0):
+                or self.settle_margin_m < 0 or self.anchor_taper_frames < 0 or self.retime_max_move_m < 0
+                or self.window_margin_frames < 0 or self.window_depth_m < 0):
             raise ConfigError("MotionOptimConfig: iterations >= 0, lr > 0, penetration_vertex_stride >= 1, "
                               "penetration_contact_tolerance_m, stance_speed_mps, residual_sigma_frames, "
-                              "scene_vertices_per_frame, settle_margin_m, anchor_taper_frames, retime_max_move_m >= 0, "
+                              "scene_vertices_per_frame, settle_margin_m, anchor_taper_frames, retime_max_move_m, "
+                              "window_margin_frames, window_depth_m >= 0, "
                               "active_refresh_steps >= 1")
 
 

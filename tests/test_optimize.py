@@ -370,7 +370,7 @@ def _vertex_moves(body, pose, orient, transl) -> torch.Tensor:
 def test_the_optimiser_frees_a_limb_from_furniture_without_throwing_it_in_one_frame(body, scene, sdf, clean_walk):
     """Three frames of the walk jump 25 cm sideways into the desk (the input jumps there itself). Pulling them
     out may not move any vertex faster than the input did or 8 cm per frame (the jump term): without the term
-    the optimiser adds 3 cm per frame and more."""
+    the optimiser adds about 2 cm per frame (1.9-2.1 cm: Adam's path differs by round-off between codes)."""
     pose, orient, transl = clean_walk
     bad = transl.numpy().astype(np.float64).copy()
     into = np.flatnonzero(np.abs(transl[:, 0].numpy() - 2.0) < 0.06)
@@ -379,14 +379,16 @@ def test_the_optimiser_frees_a_limb_from_furniture_without_throwing_it_in_one_fr
     bad = torch.as_tensor(bad, dtype=torch.float32)
     allowed = _vertex_moves(body, pose, orient, bad).clamp_min(MotionOptimConfig().max_vertex_move_m)
     excess = {}
-    for w in (0.0, MotionOptimConfig().w_jump):
-        out = optimize_motion(body, sdf, scene.floor, pose, orient, bad, [0, len(bad) - 1],
-                              MotionOptimConfig(w_jump=w), FPS)
-        excess[w] = float((_vertex_moves(body, out.pose, out.global_orient, out.transl) - allowed).max())
+    default = MotionOptimConfig()
+    # with and without the jump term on every frame, and with it on the frames that need work (the default)
+    for key, config in (("off", MotionOptimConfig(w_jump=0.0, window_margin_frames=0)),
+                        ("on", MotionOptimConfig(window_margin_frames=0)), ("windows", default)):
+        out = optimize_motion(body, sdf, scene.floor, pose, orient, bad, [0, len(bad) - 1], config, FPS)
+        excess[key] = float((_vertex_moves(body, out.pose, out.global_orient, out.transl) - allowed).max())
         after = penetration_stats(body, sdf, out.pose, out.global_orient, out.transl, ground=scene.floor)
         assert after.max_m < 0.015  # out of the desk either way
-    assert excess[MotionOptimConfig().w_jump] < 0.005
-    assert excess[0.0] > 0.02
+    assert excess["on"] < 0.005 and excess["windows"] < 0.005
+    assert excess["off"] > 0.015
 
 
 def test_the_residual_tapers_to_zero_at_the_anchor_frames() -> None:

@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 
 from scenemotion.body.base import BodyModel, BodyOutput
+from scenemotion.body.kinematics import JointTree, pose_transforms, tree_transforms
 from scenemotion.body.parts import PartBones
 from scenemotion.errors import BodyModelError, UnknownBodyModelError
 
@@ -139,6 +140,9 @@ class AnnyBody(BodyModel):
         self._inverse = torch.as_tensor(np.argsort(order))
         self._level_joints = [torch.tensor(joints) for joints, _ in self._levels]
         self._level_parents = [torch.tensor(pos) for _, pos in self._levels]
+        #: pose through `kinematics` (compiled, hand-written backward) on the CPU; False: plain torch level by level
+        self.compiled_kinematics = True
+        self._tree = JointTree(self.parents, self.bone_offsets, self.bind_rotations, self.bind_joints)
         # the rest mesh is the zero pose (identity code), standing on z = 0
         self.register_buffer("rest_vertices", torch.zeros(n_vert, 3, dtype=dtype), persistent=False)
         with torch.no_grad():
@@ -153,6 +157,18 @@ class AnnyBody(BodyModel):
         """The shipped body of `topology` (another phenotype: `scenemotion.body.factory.load_body`)."""
         return cls(read_arrays(data_path(topology, data_directory)), topology, device)
 
+    def forward(self, pose: Tensor, global_orient: Tensor, transl: Tensor,
+                vertex_ids: Tensor | None = None) -> BodyOutput:
+        """`BodyModel.forward`; on the CPU the codes' Gram–Schmidt and the kinematics are one compiled pass
+        (`kinematics.pose_transforms`), the same numbers to float round-off."""
+        if not (self.compiled_kinematics and self.rest_vertices.device.type == "cpu"):
+            return super().forward(pose, global_orient, transl, vertex_ids)
+        self._check_inputs(pose, global_orient, transl)
+        vertex_ids = self.check_vertex_ids(vertex_ids)
+        rows, joints_world = pose_transforms(self._tree, pose.to(self.dtype), global_orient.to(self.dtype),
+                                             transl.to(self.dtype))
+        return self._skin(rows, joints_world, vertex_ids)
+
     def forward_rotmats(self, local: Tensor, root: Tensor, transl: Tensor,
                         vertex_ids: Tensor | None = None) -> BodyOutput:
         """Anny `local-ref` kinematics (H_c = H_p D_c, joint_c = joint_p + H_p offset_c), then LBS from the bind pose.
@@ -160,8 +176,22 @@ class AnnyBody(BodyModel):
         With `vertex_ids (K,)` only those vertices are skinned (the cost of LBS scales with K).
         """
         vertex_ids = self.check_vertex_ids(vertex_ids)
+        if self.compiled_kinematics and self.rest_vertices.device.type == "cpu":
+            rows, joints_world = tree_transforms(self._tree, local, root, transl)
+        else:
+            rows, joints_world = self._tree_transforms_torch(local, root, transl)
+        return self._skin(rows, joints_world, vertex_ids)
+
+    def _skin(self, rows: Tensor, joints_world: Tensor, vertex_ids: Tensor | None) -> BodyOutput:
+        """Linear blend skinning of `vertex_ids` (all: None) from the rows `(B, 3, 4 J)` of `[G | t]`."""
         skin_bind = self.skin_bind if vertex_ids is None else self.skin_bind[:, vertex_ids]  # (4 J, V)
-        batch = local.shape[0]
+        batch = rows.shape[0]
+        # one GEMM over all states and joints: (3 B, 4 J) @ (4 J, V), rows (b, i), inner (j, k); wide V is fastest
+        vertices = (rows.reshape(batch * 3, -1) @ skin_bind).reshape(batch, 3, -1).transpose(1, 2).contiguous()
+        return BodyOutput(vertices=vertices, joints=joints_world)
+
+    def _tree_transforms_torch(self, local: Tensor, root: Tensor, transl: Tensor) -> tuple[Tensor, Tensor]:
+        """`kinematics.tree_transforms` in plain torch, level by level (any device; the tests' reference)."""
         rotations = [root[:, None]]
         heads = [transl[:, None]]
         for joints, parent_pos in zip(self._level_joints[1:], self._level_parents[1:]):
@@ -174,10 +204,7 @@ class AnnyBody(BodyModel):
         g = h @ self.bind_rotations  # from the bind pose
         t = joints_world - (g @ self.bind_joints[:, :, None]).squeeze(-1)
         transforms = torch.cat([g, t[..., None]], -1)  # (B, J, 3, 4) = [G | t]
-        # one GEMM over all states and joints: (3 B, 4 J) @ (4 J, V), rows (b, i), inner (j, k); wide V is fastest
-        rows = transforms.permute(0, 2, 1, 3).reshape(batch * 3, -1)  # (B, 3, J, 4) -> (3 B, 4 J)
-        vertices = (rows @ skin_bind).reshape(batch, 3, -1).transpose(1, 2).contiguous()  # (B, V, 3)
-        return BodyOutput(vertices=vertices, joints=joints_world)
+        return transforms.permute(0, 2, 1, 3).reshape(local.shape[0], 3, -1), joints_world  # (B, 3, 4 J)
 
     def _apply(self, fn, recurse: bool = True):  # keep the level index tensors with the buffers
         out = super()._apply(fn, recurse)

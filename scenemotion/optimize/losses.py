@@ -119,15 +119,19 @@ def foot_contact_loss(lowest_z: Tensor, ground_z: Tensor, stance: Tensor) -> Ten
     return _masked_mean((lowest_z - ground_z) ** 2, stance)
 
 
-def foot_skate_loss(centroid: Tensor, stance: Tensor, fps: float) -> Tensor:
+def foot_skate_loss(centroid: Tensor, stance: Tensor, fps: float, contiguous: Tensor | None = None) -> Tensor:
     """`(B,)` mean squared horizontal speed ((m/s)²) of feet in stance at both ends of a step t -> t+1.
 
-    `centroid (B, T, 2, 3)`, `stance (B, T, 2)`.
+    `centroid (B, T, 2, 3)`, `stance (B, T, 2)`; `contiguous (T - 1,)` bool: which steps join consecutive frames
+    of the motion (frames cut out by `optimize.windows` lie between the others; None: all).
     """
     if centroid.shape[1] < 2:
         return centroid.new_zeros(centroid.shape[0])
     speed2 = ((centroid[:, 1:, :, :2] - centroid[:, :-1, :, :2]) * fps).square().sum(-1)  # (B, T-1, 2)
-    return _masked_mean(speed2, stance[:, 1:] & stance[:, :-1])
+    both = stance[:, 1:] & stance[:, :-1]
+    if contiguous is not None:
+        both = both & contiguous[None, :, None]
+    return _masked_mean(speed2, both)
 
 
 # ---- scene ------------------------------------------------------------------------------------
@@ -191,7 +195,8 @@ def joint_acceleration(joints: Tensor) -> Tensor:
     return _second_difference(joints).norm(dim=-1)
 
 
-def smoothness_loss(joints: Tensor, transl: Tensor, pose: Tensor, acc0: Tensor | None = None) -> Tensor:
+def smoothness_loss(joints: Tensor, transl: Tensor, pose: Tensor, acc0: Tensor | None = None,
+                    contiguous: Tensor | None = None) -> Tensor:
     """`(B,)` mean squared second differences (per frame², not per second²) of joints, pelvis and pose code,
     plus a spike term.
 
@@ -200,17 +205,20 @@ def smoothness_loss(joints: Tensor, transl: Tensor, pose: Tensor, acc0: Tensor |
     frames hardly sees one limb flipping in one frame, so the spike term adds, per frame, the squared
     excess of each joint's second difference over its input value `acc0 (B, T − 2, J)` (from
     `joint_acceleration` of the motion before optimisation; 0 if None) plus SPIKE_M, summed over joints.
-    0 for fewer than 3 frames.
+    0 for fewer than 3 frames. `contiguous (T - 1,)` bool (as `foot_skate_loss`): only second differences over
+    three consecutive frames of the motion count.
     """
     if joints.shape[1] < 3:
         return joints.new_zeros(joints.shape[0])
     acc = _second_difference(joints)
     base = acc0 if acc0 is not None else torch.zeros_like(acc[..., 0])
-    spike = (acc.norm(dim=-1) - base - SPIKE_M).clamp(min=0.0).square().sum(2).mean(1)
-    return (acc.square().sum(-1).mean((1, 2))
-            + _second_difference(transl).square().sum(-1).mean(1)
-            + _second_difference(pose).square().mean((1, 2))
-            + SPIKE_WEIGHT * spike)
+    spike = (acc.norm(dim=-1) - base - SPIKE_M).clamp(min=0.0).square().sum(2)  # (B, T - 2)
+    per_frame = (acc.square().sum(-1).mean(-1) + _second_difference(transl).square().sum(-1)
+                 + _second_difference(pose).square().mean(-1) + SPIKE_WEIGHT * spike)
+    if contiguous is None:
+        return per_frame.mean(1)
+    valid = (contiguous[1:] & contiguous[:-1]).to(per_frame.dtype)
+    return (per_frame * valid).sum(1) / valid.sum().clamp_min(1.0)
 
 
 def vertex_moves(vertices: Tensor) -> Tensor:

@@ -29,12 +29,20 @@ from scenemotion.geometry.sdf_torch import TorchSDF
 from scenemotion.optimize.footplant import anchor_pin, plant_feet
 from scenemotion.optimize.losses import GridSampleSDF, GroundHeight, as_ground
 from scenemotion.optimize.retime import retime
+from scenemotion.optimize.windows import FrameWindows
 
 #: the loss terms, in the order of `MotionOptimResult.losses_before` (plus "total", the weighted sum)
 TERMS: tuple[str, ...] = ("foot_contact", "foot_skate", "penetration", "support", "smooth", "jump", "fidelity",
                           "pose_fidelity", "anchor")
 #: the body parts that rest on seats, beds and backrests, penetrated up to the config's tolerance
 RESTING_PARTS: tuple[str, ...] = ("buttocks", "back")
+#: a stance foot further than this from the ground under it needs the optimisation (`MotionObjective.needs_work`)
+WINDOW_FOOT_GAP_M = 0.002
+#: ... as does one sliding faster than this (the planted feet of the gait table are slower than 0.05 m/s)
+WINDOW_SKATE_MPS = 0.02
+#: ... and a frame whose nearest vertex is further than this from every surface (half the support margin: the
+#: optimisation's neighbours brought frames 2.1-2.7 cm up in the air within 2 cm when they were left out)
+WINDOW_GAP_M = 0.01
 
 Ground = GroundHeight | FloorMaps | float
 
@@ -129,7 +137,7 @@ class MotionObjective:
 
     def __init__(self, body: BodyModel, sdf: TorchSDF, ground: Ground, pose0: Tensor, orient0: Tensor,
                  transl0: Tensor, anchors: Tensor, config: MotionOptimConfig, fps: float,
-                 stance: Tensor | None = None) -> None:
+                 stance: Tensor | None = None, contiguous: Tensor | None = None) -> None:
         if not fps > 0:
             raise ConfigError(f"fps must be > 0, got {fps!r}")
         self.body, self.ground, self.config, self.fps = body, as_ground(ground), config, float(fps)
@@ -140,14 +148,19 @@ class MotionObjective:
         self.right = _positions_in(self.vertex_ids, body.parts["right_foot"])
         self.tolerance = penetration_tolerances(body, self.vertex_ids, config.penetration_contact_tolerance_m)
         self.active: Tensor | None = None  # (B, T, M) positions in vertex_ids the scene terms read; None: all
+        #: (T - 1,) bool: frames t and t + 1 follow each other in the motion (None: all do; see `optimize.windows`)
+        self.contiguous = contiguous
         with torch.no_grad():
             centroid, lowest, verts0, joints0 = self._pose(pose0, orient0, transl0)
             self.acc0 = losses.joint_acceleration(joints0) if joints0.shape[1] >= 3 else None
             # a vertex may move as fast as in the input, or up to config.max_vertex_move_m per frame
             self.allowed_move = losses.vertex_moves(verts0).clamp_min(config.max_vertex_move_m)
+            if contiguous is not None:  # no jump to hold between frames that do not follow each other
+                self.allowed_move[:, ~contiguous] = float("inf")
             detected = losses.detect_stance(centroid, lowest, self.ground(centroid[..., :2]), self.fps,
                                             config.stance_speed_mps, config.stance_height_m)
             self.stance = detected if stance is None else stance.reshape(detected.shape).to(torch.bool)
+            self._initial = (centroid, lowest, verts0)
 
     def _pose(self, pose: Tensor, orient: Tensor, transl: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Foot centroids `(B, T, 2, 3)`, lowest sole heights `(B, T, 2)`, subset vertices `(B, T, K, 3)`, joints."""
@@ -157,6 +170,25 @@ class MotionObjective:
         verts = out.vertices.reshape(b, t, -1, 3)
         centroid, lowest = losses.foot_points(verts, self.left, self.right)
         return centroid, lowest, verts, out.joints.reshape(b, t, -1, 3)
+
+    @torch.no_grad()
+    def needs_work(self) -> Tensor:
+        """`(B, T)` bool: the frames of the initial motion that give a scene or foot term something to do — a vertex
+        of the subset deeper than `config.window_depth_m` past its tolerance, no vertex within `WINDOW_GAP_M` of a
+        surface, a stance foot more than `WINDOW_FOOT_GAP_M` off the ground or sliding faster than
+        `WINDOW_SKATE_MPS` (between two stance frames, both count). The other terms start at 0."""
+        centroid, lowest, verts = self._initial
+        sdf, height = self.sdf(verts), verts[..., 2] - self.ground(verts[..., :2])
+        deep = losses.penetration_depth(sdf, height, self.tolerance).amax(-1) > self.config.window_depth_m
+        floating = torch.minimum(sdf.clamp_min(0.0), height.clamp_min(0.0)).amin(-1) > WINDOW_GAP_M
+        off = (((lowest - self.ground(centroid[..., :2])).abs() > WINDOW_FOOT_GAP_M) & self.stance).any(-1)
+        need = deep | floating | off
+        if centroid.shape[1] >= 2:
+            speed = (centroid[:, 1:, :, :2] - centroid[:, :-1, :, :2]).norm(dim=-1) * self.fps
+            sliding = ((speed > WINDOW_SKATE_MPS) & self.stance[:, 1:] & self.stance[:, :-1]).any(-1)
+            need[:, 1:] |= sliding
+            need[:, :-1] |= sliding
+        return need
 
     def select_active(self, verts: Tensor) -> None:
         """Per frame, the `config.scene_vertices_per_frame` vertices of the subset `verts (B, T, K, 3)` nearest
@@ -189,10 +221,10 @@ class MotionObjective:
         sdf, height = self.sdf(scene_verts), scene_verts[..., 2] - self.ground(scene_verts[..., :2])
         return {
             "foot_contact": losses.foot_contact_loss(lowest, ground_z, self.stance),
-            "foot_skate": losses.foot_skate_loss(centroid, self.stance, self.fps),
+            "foot_skate": losses.foot_skate_loss(centroid, self.stance, self.fps, self.contiguous),
             "penetration": losses.penetration_loss(sdf, height, tolerance),
             "support": losses.support_loss(sdf, height, self.config.support_margin_m),
-            "smooth": losses.smoothness_loss(joints, transl, pose, self.acc0),
+            "smooth": losses.smoothness_loss(joints, transl, pose, self.acc0, self.contiguous),
             "jump": losses.jump_loss(verts, self.allowed_move),
             "fidelity": losses.trajectory_fidelity_loss(transl, self.transl0, orient, self.orient0),
             "pose_fidelity": losses.pose_fidelity_loss(pose, self.pose0),
@@ -230,20 +262,33 @@ def temporal_kernel(sigma_frames: float, dtype: torch.dtype = torch.float32) -> 
     return (taps / taps.sum()).to(dtype)
 
 
-def smooth_in_time(x: Tensor, kernel: Tensor | None) -> Tensor:
-    """`x (B, T, C)` filtered along T with `kernel` (edges replicated); `x` itself for no kernel.
+def smooth_in_time(x: Tensor, kernel: Tensor | None,
+                   segments: Sequence[tuple[int, int]] | None = None) -> Tensor:
+    """`x (B, T, C)` filtered along T with `kernel` (edges replicated); `x` itself for no kernel. With
+    `segments` (`(start, end)` runs covering T in order) each run is filtered on its own, its own edges replicated.
 
     A sum of shifted copies: cheaper forward and backward than `conv1d` over B·C one-channel signals.
     """
     if kernel is None:
         return x
     r = len(kernel) // 2
-    t = x.shape[1]
-    padded = torch.cat([x[:, :1].expand(-1, r, -1), x, x[:, -1:].expand(-1, r, -1)], 1)
+    runs = [(0, x.shape[1])] if segments is None else list(segments)
+    pieces = []
+    for a, b in runs:
+        pieces += [x[:, a:a + 1].expand(-1, r, -1), x[:, a:b], x[:, b - 1:b].expand(-1, r, -1)]
+    padded = torch.cat(pieces, 1)
+    t = padded.shape[1] - 2 * r
     out = padded[:, 0:t] * kernel[0]
     for k in range(1, len(kernel)):
         out = out + padded[:, k:k + t] * kernel[k]
-    return out
+    if len(runs) == 1:
+        return out
+    # output i of the padded signal is centred on its padded frame i + r: keep those of the runs' own frames
+    keep, at = [], 0
+    for a, b in runs:
+        keep.append(torch.arange(at, at + b - a))
+        at += b - a + 2 * r
+    return out[:, torch.cat(keep)]
 
 
 def anchor_taper(anchors: Tensor, frames: int) -> Tensor:
@@ -261,8 +306,10 @@ class ResidualMotion:
     residual at all."""
 
     def __init__(self, pose0: Tensor, orient0: Tensor, transl0: Tensor, anchors: Tensor,
-                 config: MotionOptimConfig, held_pose: Tensor | None = None) -> None:
+                 config: MotionOptimConfig, held_pose: Tensor | None = None,
+                 segments: Sequence[tuple[int, int]] | None = None) -> None:
         self.initial = (pose0, orient0, transl0)
+        self.segments = segments  # smoothed each on its own (`optimize.windows`); None: one run
         self.params = [torch.zeros_like(x, requires_grad=True) for x in self.initial]
         self.kernel = temporal_kernel(config.residual_sigma_frames, pose0.dtype)
         self.free = (anchor_taper(anchors, config.anchor_taper_frames) if config.pin_anchors
@@ -273,7 +320,7 @@ class ResidualMotion:
     def motion(self, params: Sequence[Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """`(pose, global_orient, transl)`, each `(B, T, ·)`, for `params` (default: the live parameters)."""
         params = self.params if params is None else params
-        deltas = [smooth_in_time(r, self.kernel) * self.free for r in params]
+        deltas = [smooth_in_time(r, self.kernel, self.segments) * self.free for r in params]
         if self.pose_free is not None:
             deltas[0] = deltas[0] * self.pose_free
         return self.initial[0] + deltas[0], self.initial[1] + deltas[1], self.initial[2] + deltas[2]
@@ -312,16 +359,39 @@ def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, g
     pose0, orient0, transl0, single = _inputs(body, pose, global_orient, transl)
     mask = anchor_mask(anchor_frames, pose0.shape[0], pose0.shape[1])
     stance_t = None if stance is None else torch.as_tensor(np.asarray(stance), dtype=torch.bool)
-    objective = MotionObjective(body, sdf, ground, pose0, orient0, transl0, mask, config, fps, stance_t)
-    residual = ResidualMotion(pose0, orient0, transl0, mask, config, held_pose_mask(held_pose, pose0.shape[-1]))
-    optimiser = torch.optim.Adam(residual.params, lr=config.lr)
+    whole = MotionObjective(body, sdf, ground, pose0, orient0, transl0, mask, config, fps, stance_t)
     with torch.no_grad():
-        before = objective.summary(objective.terms(*residual.motion(), full=True))
+        before = whole.summary(whole.terms(pose0, orient0, transl0, full=True))
+    held = held_pose_mask(held_pose, pose0.shape[-1])
+    windows = None
+    if config.window_margin_frames > 0:  # the steps pose only the frames that need them (`optimize.windows`)
+        windows = FrameWindows.around(whole.needs_work().any(0).numpy(), config.window_margin_frames,
+                                      2 * config.anchor_taper_frames)
+        windows = None if windows.complete else windows
+    if windows is not None and not len(windows.index):  # nothing to do: the input, as the best iterate would be
+        squeeze = (lambda x: x[0]) if single else (lambda x: x)  # noqa: E731
+        p, o = orthonormal_6d(pose0), orthonormal_6d(orient0)
+        with torch.no_grad():
+            after = whole.summary(whole.terms(p, o, transl0, full=True))
+        return MotionOptimResult(pose=squeeze(p), global_orient=squeeze(o), transl=squeeze(transl0.clone()),
+                                 stance=squeeze(whole.stance), losses_before=before, losses_after=after,
+                                 seconds=time.perf_counter() - t0, iterations=0)
+    if windows is None:
+        objective = whole
+        residual = ResidualMotion(pose0, orient0, transl0, mask, config, held)
+    else:
+        cut = lambda x: x[:, windows.index]  # noqa: E731
+        sub_mask = cut(mask) | windows.pins[None]
+        objective = MotionObjective(body, sdf, ground, cut(pose0), cut(orient0), cut(transl0), sub_mask, config, fps,
+                                    cut(whole.stance), windows.contiguous)
+        residual = ResidualMotion(cut(pose0), cut(orient0), cut(transl0), sub_mask, config, held, windows.segments)
+    iterations = config.iterations
+    optimiser = torch.optim.Adam(residual.params, lr=config.lr)
     best = torch.full((len(pose0),), float("inf"), dtype=pose0.dtype)
     best_params = [x.detach().clone() for x in residual.params]
-    for step in range(config.iterations + 1):  # the last pass only scores the last step
+    for step in range(iterations + 1):  # the last pass only scores the last step
         optimiser.zero_grad(set_to_none=True)
-        with torch.set_grad_enabled(step < config.iterations):
+        with torch.set_grad_enabled(step < iterations):
             terms = objective.terms(*residual.motion(), refresh=step % config.active_refresh_steps == 0)
             total = objective.total(terms)  # (B,)
         better = total.detach() < best  # per sequence: keep the parameters that gave its lowest loss so far
@@ -329,16 +399,23 @@ def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, g
             best = torch.where(better, total.detach(), best)
             best_params = [torch.where(better[:, None, None], x.detach(), b)
                            for x, b in zip(residual.params, best_params)]
-        if step < config.iterations:
+        if step < iterations:
             total.sum().backward()
             optimiser.step()
     with torch.no_grad():
         p, o, t = residual.motion(best_params)
+        if windows is not None:  # the worked stretches back into the whole motion
+            parts = []
+            for whole_x, x in zip((pose0, orient0, transl0), (p, o, t)):
+                merged = whole_x.clone()
+                merged[:, windows.index] = x
+                parts.append(merged)
+            p, o, t = parts
         p, o = orthonormal_6d(p), orthonormal_6d(o)
-        after = objective.summary(objective.terms(p, o, t, full=True))
+        after = whole.summary(whole.terms(p, o, t, full=True))
     squeeze = (lambda x: x[0]) if single else (lambda x: x)  # noqa: E731
     return MotionOptimResult(pose=squeeze(p), global_orient=squeeze(o), transl=squeeze(t),
-                             stance=squeeze(objective.stance), losses_before=before, losses_after=after,
+                             stance=squeeze(whole.stance), losses_before=before, losses_after=after,
                              seconds=time.perf_counter() - t0, iterations=config.iterations)
 
 

@@ -1,0 +1,67 @@
+"""Which frames of a motion the optimisation's Adam steps work on: those that need it, with a margin.
+
+A frame whose body is clear of the scene, held by a surface and whose stance feet are on the floor and still gives
+every scene term nothing to do; at the start of the optimisation its residual's gradient comes only from its
+neighbours. On the walks of a completed motion that is most frames (docs/performance.md, "Calm frames"), so the
+steps pose only the stretches around the frames that need work (`FrameWindows`), cut out and laid end to end; the
+frames between keep the input exactly, as anchors do, and the residual rises from them over the anchor taper.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy import ndimage
+from torch import Tensor
+
+
+@dataclass(frozen=True)
+class FrameWindows:
+    """Stretches of a `n_frames` motion, laid end to end: `index (T',)` the frames they hold, in order;
+    `segments` their `(start, end)` within those T' frames; `contiguous (T' - 1,)` bool whether kept frames `i`
+    and `i + 1` follow each other in the motion; `pins (T',)` bool the kept frames next to a left-out one (they keep
+    the input, so that each stretch joins the untouched frames beside it)."""
+
+    n_frames: int
+    index: Tensor
+    segments: tuple[tuple[int, int], ...]
+    contiguous: Tensor
+    pins: Tensor
+
+    @classmethod
+    def around(cls, needs_work: np.ndarray, margin: int, min_gap: int = 0) -> "FrameWindows":
+        """The frames within `margin` of one that `needs_work (T,)` bool, gaps of left-out frames shorter than
+        `min_gap` filled (a short gap saves little and costs two pinned joins)."""
+        need = np.asarray(needs_work, dtype=bool).reshape(-1)
+        n = len(need)
+        keep = ndimage.binary_dilation(need, iterations=margin) if margin > 0 and need.any() else need.copy()
+        if min_gap > 0:  # fill short runs of left-out frames between kept ones
+            gaps = ndimage.binary_closing(keep, structure=np.ones(min_gap + 2, bool)) & ~keep
+            keep |= gaps & _inner(keep)
+        index = np.flatnonzero(keep)
+        edges = np.diff(np.concatenate([[0], keep.astype(np.int8), [0]]))
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        segments, pins, at = [], np.zeros(len(index), bool), 0
+        for s, e in zip(starts, ends):
+            segments.append((at, at + int(e - s)))
+            if s > 0:
+                pins[at] = True
+            if e < n:
+                pins[at + int(e - s) - 1] = True
+            at += int(e - s)
+        return cls(n, torch.as_tensor(index, dtype=torch.long), tuple(segments),
+                   torch.as_tensor(np.diff(index) == 1, dtype=torch.bool), torch.as_tensor(pins))
+
+    @property
+    def complete(self) -> bool:
+        """Whether every frame of the motion is kept (then there is nothing to cut)."""
+        return len(self.index) == self.n_frames
+
+
+def _inner(keep: np.ndarray) -> np.ndarray:
+    """`(T,)` bool: frames with a kept frame somewhere before and somewhere after them."""
+    before = np.maximum.accumulate(keep)
+    after = np.maximum.accumulate(keep[::-1])[::-1]
+    return before & after
