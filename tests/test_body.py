@@ -294,3 +294,58 @@ def test_a_fresh_process_loads_the_shipped_body_without_anny():
     assert done.returncode == 0, done.stderr
     vertices, soles = map(int, done.stdout.split())
     assert vertices > 10_000 and soles > 0
+
+
+# ---- the compiled kinematics (body.kinematics) ------------------------------------------------
+
+def _posed_with_grads(body, inputs, compiled: bool, vertex_ids=None):
+    """Vertices, joints and the gradients of a fixed random projection of both, on one kinematics path."""
+    body.compiled_kinematics = compiled
+    try:
+        x = [t.clone().requires_grad_() for t in inputs]
+        out = body(*x, vertex_ids=vertex_ids)
+        g = torch.Generator().manual_seed(5)
+        w_v = torch.randn(out.vertices.shape, generator=g, dtype=out.vertices.dtype)
+        w_j = torch.randn(out.joints.shape, generator=g, dtype=out.joints.dtype)
+        ((out.vertices * w_v).sum() + (out.joints * w_j).sum()).backward()
+        return out.vertices.detach(), out.joints.detach(), [t.grad for t in x]
+    finally:
+        body.compiled_kinematics = True
+
+
+def test_compiled_kinematics_give_the_torch_paths_vertices_joints_and_gradients(anny):
+    """The fused numba pass (Gram–Schmidt, tree, skinning transforms; hand-written backward) against autograd
+    through the plain torch levels, on unnormalised random codes far from the rest pose."""
+    pose, orient, transl = random_inputs(anny, 6, seed=3, max_angle=2.5)
+    g = torch.Generator().manual_seed(4)
+    pose = pose * (0.5 + torch.rand(pose.shape, generator=g))  # not orthonormal: Gram–Schmidt has work to do
+    ids = torch.arange(0, anny.num_vertices, 7)
+    fast = _posed_with_grads(anny, (pose, orient, transl), True, ids)
+    slow = _posed_with_grads(anny, (pose, orient, transl), False, ids)
+    assert torch.allclose(fast[0], slow[0], atol=2e-5) and torch.allclose(fast[1], slow[1], atol=2e-5)
+    for a, b in zip(fast[2], slow[2]):
+        assert float((a - b).abs().max()) <= 2e-4 * float(b.abs().max())
+
+
+def test_compiled_kinematics_backward_is_the_exact_gradient():
+    """Finite differences in float64 (torch.autograd.gradcheck) through both fused functions; a code whose first
+    column is shorter than the Gram–Schmidt's clamp (no finite difference there) gets autograd's gradient."""
+    from scenemotion.body import kinematics
+
+    body = load_body("anny", "lowres").double()
+    g = torch.Generator().manual_seed(9)
+    pose = torch.randn(3, body.pose_dim, generator=g, dtype=torch.float64)
+    orient = torch.randn(3, 6, generator=g, dtype=torch.float64)
+    transl = torch.randn(3, 3, generator=g, dtype=torch.float64)
+    args = tuple(t.clone().requires_grad_() for t in (pose, orient, transl))
+    assert torch.autograd.gradcheck(lambda p, o, t: kinematics.pose_transforms(body._tree, p, o, t), args)
+    local = pose_code.decode(pose).requires_grad_()
+    root = pose_code.sixd_to_rotmat(orient).requires_grad_()
+    assert torch.autograd.gradcheck(lambda l, r, t: kinematics.tree_transforms(body._tree, l, r, t),
+                                    (local, root, transl.clone().requires_grad_()))
+    pose[1, :3] = 1e-9  # bone 0 of frame 1: |a1| below the clamp
+    orient[2, 3:] = orient[2, :3] * 2.0  # the root of frame 2: its second column parallel to the first
+    fast = _posed_with_grads(body, (pose, orient, transl), True)
+    slow = _posed_with_grads(body, (pose, orient, transl), False)
+    for a, b in zip(fast[2], slow[2]):
+        assert torch.allclose(a, b, rtol=1e-9, atol=1e-9 * float(b.abs().max()))

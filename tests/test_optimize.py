@@ -440,3 +440,85 @@ def test_held_pose_features_stay_as_the_input_has_them(body, scene, sdf, spoiled
     assert float(moved(kept)[~held].max()) > 1e-3
     with pytest.raises(BodyInputError, match=f"\\({pose.shape[1]},\\) bool mask"):
         optimize_motion(body, sdf, scene.floor, pose, orient, transl, anchors, config, FPS, held_pose=held[:-1])
+
+
+# ---- the frames the steps work on (optimize.windows) ------------------------------------------
+
+def test_windows_keep_the_frames_near_work_and_pin_their_joins() -> None:
+    from scenemotion.optimize.windows import FrameWindows
+
+    need = np.zeros(100, bool)
+    need[[30, 31, 70]] = True
+    w = FrameWindows.around(need, margin=5)
+    assert w.index.tolist() == list(range(25, 37)) + list(range(65, 76))
+    assert w.segments == ((0, 12), (12, 23))
+    assert torch.nonzero(~w.contiguous).flatten().tolist() == [11]  # kept frames 36 and 65 do not follow each other
+    assert torch.nonzero(w.pins).flatten().tolist() == [0, 11, 12, 22]  # every join with a left-out frame
+    # a gap shorter than min_gap is kept; the motion's own ends are no joins
+    near = np.zeros(40, bool)
+    near[[2, 20]] = True
+    joined = FrameWindows.around(near, margin=3, min_gap=12)
+    assert joined.index.tolist() == list(range(0, 24)) and joined.segments == ((0, 24),)
+    assert torch.nonzero(joined.pins).flatten().tolist() == [23]
+    assert FrameWindows.around(np.ones(10, bool), margin=2).complete
+    assert len(FrameWindows.around(np.zeros(10, bool), margin=2).index) == 0
+
+
+def test_segments_are_smoothed_each_on_its_own() -> None:
+    from scenemotion.optimize.motion import smooth_in_time, temporal_kernel
+
+    x = torch.randn(2, 30, 4, generator=torch.Generator().manual_seed(0))
+    kernel = temporal_kernel(2.0)
+    both = smooth_in_time(x, kernel, [(0, 12), (12, 30)])
+    assert torch.allclose(both[:, :12], smooth_in_time(x[:, :12], kernel))
+    assert torch.allclose(both[:, 12:], smooth_in_time(x[:, 12:], kernel))
+    assert torch.equal(smooth_in_time(x, kernel, [(0, 30)]), smooth_in_time(x, kernel))
+
+
+def test_terms_do_not_read_across_a_join() -> None:
+    """Two stretches laid end to end with a 1 m step between them: smoothness and skate see no step there."""
+    from scenemotion.optimize import losses
+
+    t = torch.linspace(0, 1, 20)
+    path = torch.stack([t, torch.zeros(20), torch.zeros(20)], -1)
+    path[10:, 0] += 1.0  # the join
+    joined = torch.ones(19, dtype=torch.bool)
+    joined[9] = False
+    joints = path[None, :, None, :].expand(1, 20, 3, 3)
+    pose = torch.zeros(1, 20, 6)
+    smooth = losses.smoothness_loss(joints, path[None], pose, None, joined)
+    assert float(smooth) < 1e-10 < float(losses.smoothness_loss(joints, path[None], pose))
+    feet = path[None, :, None, :].expand(1, 20, 2, 3)
+    stance = torch.ones(1, 20, 2, dtype=torch.bool)
+    slow = losses.foot_skate_loss(feet, stance, FPS, joined)
+    assert float(slow) < float(losses.foot_skate_loss(feet, stance, FPS)) / 5
+    assert float(slow) == pytest.approx(float(((t[1] - t[0]) * FPS) ** 2), rel=1e-4)
+
+
+def test_the_steps_leave_calm_frames_as_they_are_and_fix_the_rest(body, scene, sdf, clean_walk):
+    """The clean walk, planted as `optimize_sequence` plants it, with 6 frames pushed into the desk: the default
+    (windows) leaves every frame further than twice its margin from work exactly as it was and frees the pushed
+    frames as the whole-motion optimisation does."""
+    from scenemotion.optimize.footplant import plant_feet
+
+    config = MotionOptimConfig()
+    planted = plant_feet(body, scene.floor, *(x.numpy() for x in clean_walk), FPS, config.plant)
+    pose, orient = (torch.as_tensor(np.asarray(x)) for x in (planted.pose, planted.global_orient))
+    transl = np.asarray(planted.transl, dtype=np.float64)
+    into = np.flatnonzero(np.abs(transl[:, 0] - 2.0) < 0.1)
+    transl[into, 1] += 0.2 * np.sin(np.pi * (np.arange(len(into)) + 1) / (len(into) + 1))
+    bad = torch.as_tensor(transl, dtype=torch.float32)
+    ends, stance = [0, len(bad) - 1], planted.stance
+    windowed = optimize_motion(body, sdf, scene.floor, pose, orient, bad, ends, config, FPS, stance)
+    whole = optimize_motion(body, sdf, scene.floor, pose, orient, bad, ends,
+                            MotionOptimConfig(window_margin_frames=0), FPS, stance)
+    moved = ((windowed.transl - bad).norm(dim=-1) + (windowed.pose - pose).abs().amax(-1)).numpy()
+    assert moved[into].min() > 0.01  # worked on
+    far = np.ones(len(bad), bool)
+    far[max(into.min() - 2 * config.window_margin_frames, 0):into.max() + 2 * config.window_margin_frames] = False
+    assert far.sum() > len(bad) // 3 and moved[far].max() < 1e-6
+    before = penetration_stats(body, sdf, pose[into], orient[into], bad[into])
+    assert before.max_m > 0.05
+    for out in (windowed, whole):
+        desk = penetration_stats(body, sdf, out.pose[into], out.global_orient[into], out.transl[into])
+        assert desk.max_m < 0.01

@@ -37,12 +37,12 @@ class FrameWindows:
         need = np.asarray(needs_work, dtype=bool).reshape(-1)
         n = len(need)
         keep = ndimage.binary_dilation(need, iterations=margin) if margin > 0 and need.any() else need.copy()
-        if min_gap > 0:  # fill short runs of left-out frames between kept ones
-            gaps = ndimage.binary_closing(keep, structure=np.ones(min_gap + 2, bool)) & ~keep
-            keep |= gaps & _inner(keep)
+        starts, ends = _runs(keep)
+        for left_end, right_start in zip(ends[:-1], starts[1:]):  # fill short gaps between kept runs
+            if right_start - left_end < min_gap:
+                keep[left_end:right_start] = True
+        starts, ends = _runs(keep)
         index = np.flatnonzero(keep)
-        edges = np.diff(np.concatenate([[0], keep.astype(np.int8), [0]]))
-        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
         segments, pins, at = [], np.zeros(len(index), bool), 0
         for s, e in zip(starts, ends):
             segments.append((at, at + int(e - s)))
@@ -60,8 +60,7 @@ class FrameWindows:
         return len(self.index) == self.n_frames
 
 
-def _inner(keep: np.ndarray) -> np.ndarray:
-    """`(T,)` bool: frames with a kept frame somewhere before and somewhere after them."""
-    before = np.maximum.accumulate(keep)
-    after = np.maximum.accumulate(keep[::-1])[::-1]
-    return before & after
+def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Starts and ends (exclusive) of the runs of True in `mask (T,)`."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
