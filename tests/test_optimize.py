@@ -522,3 +522,18 @@ def test_the_steps_leave_calm_frames_as_they_are_and_fix_the_rest(body, scene, s
     for out in (windowed, whole):
         desk = penetration_stats(body, sdf, out.pose[into], out.global_orient[into], out.transl[into])
         assert desk.max_m < 0.01
+
+
+def test_the_compiled_jump_term_is_the_autograd_one() -> None:
+    from scenemotion.optimize import fused, losses
+
+    g = torch.Generator().manual_seed(2)
+    v = (torch.randn(2, 40, 25, 3, generator=g, dtype=torch.float64) * 0.05).cumsum(1).requires_grad_()
+    allowed = torch.rand(2, 39, 25, generator=g, dtype=torch.float64) * 0.06
+    allowed[:, 7] = float("inf")  # a join of two stretches: nothing to hold there
+    assert torch.autograd.gradcheck(lambda x: fused.jump_loss(x, allowed), (v,))
+    fast, slow = fused.jump_loss(v, allowed), losses.jump_loss_reference(v, allowed)
+    assert float(slow.detach().min()) > 0 and torch.allclose(fast, slow, rtol=1e-12)
+    (g_fast,) = torch.autograd.grad(fast.sum(), v)
+    (g_slow,) = torch.autograd.grad(slow.sum(), v)
+    assert torch.allclose(g_fast, g_slow, rtol=1e-9, atol=1e-12)

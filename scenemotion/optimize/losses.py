@@ -232,6 +232,15 @@ def jump_loss(vertices: Tensor, allowed_m: Tensor) -> Tensor:
     vertices, as the penetration, so that a whole leg jumping costs more than the few vertices it frees."""
     if vertices.shape[1] < 2:
         return vertices.new_zeros(vertices.shape[0])
+    if vertices.device.type == "cpu" and vertices.dtype in (torch.float32, torch.float64):
+        from scenemotion.optimize.fused import jump_loss as compiled  # the same term, one loop each way
+
+        return compiled(vertices, allowed_m)
+    return jump_loss_reference(vertices, allowed_m)
+
+
+def jump_loss_reference(vertices: Tensor, allowed_m: Tensor) -> Tensor:
+    """`jump_loss` through autograd (any device; the compiled one's reference)."""
     return (vertex_moves(vertices) - allowed_m).clamp_min(0.0).square().sum(-1).mean(-1)
 
 
