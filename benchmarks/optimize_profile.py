@@ -4,7 +4,9 @@
 
 Populates the scene once without optimisation (`sit,lie,stand`, 1 sample) to get a completed motion, plants
 its feet as `optimize_sequence` does, then times (forward + backward, median of 10 after a warm-up) the full
-step and its parts on that motion: the residual motion, the body's kinematics (one vertex) and skinning (the
+step and its parts on that motion: the step on the frames that need work (the default, `optimize.windows`) and on
+every frame, with the body's kinematics compiled (default) and through autograd (issue 19's baseline), the
+residual motion, the body's kinematics (one vertex) and skinning (the
 optimiser's vertex subset), the SDF lookup, ground lookup and scene terms on the subset and on the active
 vertices, and the whole step with all of the subset (`scene_vertices_per_frame=0`) for comparison.
 """
@@ -62,9 +64,9 @@ def main() -> None:
     stance = torch.as_tensor(planted.stance)
     rows = []
 
-    def step_of(cfg) -> float:
+    def step_of(cfg, windowed: bool = False) -> float:
         objective = motion.MotionObjective(body, sdf, pre.floor, p0, o0, t0, mask, cfg, done.fps, stance)
-        residual = motion.ResidualMotion(p0, o0, t0, mask, cfg)
+        objective, residual = motion.work_objective(objective, motion.work_windows(objective) if windowed else None)
         objective.terms(*residual.motion(), refresh=True)
 
         def step() -> None:
@@ -73,7 +75,14 @@ def main() -> None:
             objective.total(objective.terms(*residual.motion())).sum().backward()
         return timed(step)
 
-    rows.append(("whole step, active vertices (default)", step_of(optim)))
+    whole = motion.MotionObjective(body, sdf, pre.floor, p0, o0, t0, mask, optim, done.fps, stance)
+    windows = motion.work_windows(whole)
+    kept = frames if windows is None else len(windows.index)
+    rows.append((f"step on the frames that need work ({kept} of {frames}; default)", step_of(optim, True)))
+    rows.append(("whole step, every frame, active vertices", step_of(optim)))
+    body.compiled_kinematics = False
+    rows.append(("... with the kinematics through autograd (before issue 19)", step_of(optim)))
+    body.compiled_kinematics = True
     rows.append(("whole step, every vertex of the subset", step_of(dataclasses.replace(optim, scene_vertices_per_frame=0))))
     objective = motion.MotionObjective(body, sdf, pre.floor, p0, o0, t0, mask, optim, done.fps, stance)
     residual = motion.ResidualMotion(p0, o0, t0, mask, optim)
@@ -86,7 +95,10 @@ def main() -> None:
 
     def kinematics() -> None:
         body(*flat, vertex_ids=objective.vertex_ids[:1]).joints.sum().backward()
-    rows.append(("body kinematics (joints)", timed(kinematics)))
+    rows.append(("body kinematics (joints), compiled", timed(kinematics)))
+    body.compiled_kinematics = False
+    rows.append(("body kinematics (joints), autograd", timed(kinematics)))
+    body.compiled_kinematics = True
 
     def skinned() -> None:
         out = body(*flat, vertex_ids=objective.vertex_ids)
@@ -96,15 +108,26 @@ def main() -> None:
         verts = body(*flat, vertex_ids=objective.vertex_ids).vertices.reshape(1, frames, -1, 3)
     objective.select_active(verts)
     active = torch.gather(verts, 2, objective.active[..., None].expand(-1, -1, -1, 3))
+    moving = verts.clone().requires_grad_()
+    rows.append((f"jump term ({verts.shape[2]} vertices), compiled",
+                 timed(lambda: losses.jump_loss(moving, objective.allowed_move).sum().backward())))
+    rows.append(("jump term, autograd",
+                 timed(lambda: losses.jump_loss_reference(moving, objective.allowed_move).sum().backward())))
     for label, v, tol in (("subset", verts, objective.tolerance), ("active", active, objective.tolerance[objective.active])):
         leaf = v.clone().requires_grad_()
 
-        def scene_terms() -> None:
+        def autograd_terms() -> None:
             d = objective.sdf(leaf)
             h = leaf[..., 2] - objective.ground(leaf[..., :2])
             (optim.w_penetration * losses.penetration_loss(d, h, tol)
              + optim.w_support * losses.support_loss(d, h, optim.support_margin_m)).sum().backward()
-        rows.append((f"SDF + ground + penetration + support, {label} ({v.shape[2]} per frame)", timed(scene_terms)))
+
+        def compiled_terms() -> None:
+            pen, sup = objective._scene_terms(leaf, tol)
+            (optim.w_penetration * pen + optim.w_support * sup).sum().backward()
+        name = f"SDF + ground + penetration + support, {label} ({v.shape[2]} per frame)"
+        rows.append((f"{name}, compiled", timed(compiled_terms)))
+        rows.append((f"{name}, autograd", timed(autograd_terms)))
     print(f"one Adam step on a completed motion of {frames} frames ({Path(args.scene).stem}, seed {args.seed}), "
           f"{args.threads} torch thread(s); forward + backward, median of 10")
     print()
@@ -112,8 +135,9 @@ def main() -> None:
     print("|---|---|")
     for name, ms in rows:
         print(f"| {name} | {ms:.1f} |")
-    print(f"\nper frame and step (default): {1000 * rows[0][1] / frames:.0f} µs; "
-          f"{optim.iterations} steps: {rows[0][1] * optim.iterations / 1000:.2f} s")
+    print(f"\nper frame of the motion and step (default): {1000 * rows[0][1] / frames:.0f} µs "
+          f"(every frame: {1000 * rows[1][1] / frames:.0f} µs); {optim.iterations} steps: "
+          f"{rows[0][1] * optim.iterations / 1000:.2f} s")
 
 
 if __name__ == "__main__":

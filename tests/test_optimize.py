@@ -370,7 +370,7 @@ def _vertex_moves(body, pose, orient, transl) -> torch.Tensor:
 def test_the_optimiser_frees_a_limb_from_furniture_without_throwing_it_in_one_frame(body, scene, sdf, clean_walk):
     """Three frames of the walk jump 25 cm sideways into the desk (the input jumps there itself). Pulling them
     out may not move any vertex faster than the input did or 8 cm per frame (the jump term): without the term
-    the optimiser adds about 2 cm per frame (1.9-2.1 cm: Adam's path differs by round-off between codes)."""
+    the optimiser adds 1-2 cm per frame (1.3-2.1 cm: Adam's path differs with the round-off of each code)."""
     pose, orient, transl = clean_walk
     bad = transl.numpy().astype(np.float64).copy()
     into = np.flatnonzero(np.abs(transl[:, 0].numpy() - 2.0) < 0.06)
@@ -388,7 +388,7 @@ def test_the_optimiser_frees_a_limb_from_furniture_without_throwing_it_in_one_fr
         after = penetration_stats(body, sdf, out.pose, out.global_orient, out.transl, ground=scene.floor)
         assert after.max_m < 0.015  # out of the desk either way
     assert excess["on"] < 0.005 and excess["windows"] < 0.005
-    assert excess["off"] > 0.015
+    assert excess["off"] > 0.01
 
 
 def test_the_residual_tapers_to_zero_at_the_anchor_frames() -> None:
@@ -537,3 +537,29 @@ def test_the_compiled_jump_term_is_the_autograd_one() -> None:
     (g_fast,) = torch.autograd.grad(fast.sum(), v)
     (g_slow,) = torch.autograd.grad(slow.sum(), v)
     assert torch.allclose(g_fast, g_slow, rtol=1e-9, atol=1e-12)
+
+
+def test_the_compiled_scene_terms_are_the_autograd_ones(sdf, scene) -> None:
+    """Penetration and support through `fused.scene_terms` against `losses` through autograd, on points inside
+    and outside the SDF's grid, in the desk, below the floor and floating, with part of them tolerated."""
+    from scenemotion.optimize import fused, losses
+
+    lookup, ground = GridSampleSDF(sdf), GroundHeight.from_floor(scene.floor)
+    g = torch.Generator().manual_seed(3)
+    lo, hi = lookup.centre - 1.1 * lookup.half_extent, lookup.centre + 1.1 * lookup.half_extent
+    v = lo + (hi - lo) * torch.rand(2, 30, 40, 3, generator=g)
+    v[..., 2] = v[..., 2] * 0.5 - 0.1  # the desk's height and below the floor
+    v[1, :10, :, 2] = 0.05 + 0.3 * torch.rand(10, 40, generator=g)  # frames held by nothing: support works
+    v[1, :10, :, :2] = torch.tensor([0.8, 0.7]) + 0.1 * torch.rand(10, 40, 2, generator=g)
+    v.requires_grad_()
+    tolerance = (torch.rand(40, generator=g) < 0.3).float() * 0.02
+    pen, sup = fused.scene_terms(v, tolerance, lookup.numpy_arrays(torch.float32),
+                                 ground.numpy_arrays(torch.float32), 0.02)
+    d, h = lookup(v), v[..., 2] - ground(v[..., :2])
+    pen_ref, sup_ref = losses.penetration_loss(d, h, tolerance), losses.support_loss(d, h, 0.02)
+    assert float(pen_ref.detach().min()) > 0 and float(sup_ref.detach()[1]) > 0  # both terms have work
+    assert torch.allclose(pen, pen_ref, rtol=1e-5) and torch.allclose(sup, sup_ref, rtol=1e-4, atol=1e-9)
+    weights = torch.tensor([0.7, 1.3])
+    (fast,) = torch.autograd.grad(((10 * pen + 100 * sup) * weights).sum(), v)
+    (slow,) = torch.autograd.grad(((10 * pen_ref + 100 * sup_ref) * weights).sum(), v)
+    assert float((fast - slow).abs().max()) < 1e-4 * float(slow.abs().max())

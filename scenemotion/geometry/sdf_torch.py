@@ -8,6 +8,7 @@ Kept apart from `sdf.py` so that preprocessing never pays for importing torch.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -61,6 +62,17 @@ class GridSampleSDF:
         self.half_extent = hi * sdf.voxel_m / 2  # (3,) metres from the grid centre to its faces
         self.inv_half_extent = 1.0 / self.half_extent
         self.centre = sdf.origin + self.half_extent
+        self._grid = (sdf.values, sdf.origin, sdf.voxel_m)
+        self._arrays: dict[torch.dtype, tuple] = {}
+
+    def numpy_arrays(self, dtype: torch.dtype) -> tuple:
+        """`(values (nx, ny, nz), origin (3,), voxel_m)` as contiguous numpy of `dtype`, for compiled lookups
+        (`optimize.fused`), cached per dtype."""
+        if dtype not in self._arrays:
+            values, origin, voxel = self._grid
+            self._arrays[dtype] = (np.ascontiguousarray(values.detach().cpu().to(dtype).numpy()),
+                                   np.ascontiguousarray(origin.detach().cpu().to(dtype).numpy()), float(voxel))
+        return self._arrays[dtype]
 
     def __call__(self, points: Tensor) -> Tensor:
         flat = points.reshape(-1, 3).to(self.volume.dtype)

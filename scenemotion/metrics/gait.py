@@ -49,6 +49,7 @@ Statistics that cannot be told from a segment (too few strikes or strides) are N
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 
@@ -198,7 +199,15 @@ def _running_percentile(x: np.ndarray, half: int, q: float) -> np.ndarray:
     half = max(0, min(int(half), len(x) - 1))
     padded = np.pad(x, half, mode="constant", constant_values=np.nan)
     windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
-    return np.nanpercentile(windows, q, axis=1)
+    # nanpercentile goes row by row in Python; only the rows that reach a NaN (the ends, or NaN input) need it
+    has_nan = np.isnan(windows).any(axis=1)
+    out = np.empty(len(windows))
+    out[~has_nan] = np.percentile(windows[~has_nan], q, axis=1)
+    if has_nan.any():
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN window gives NaN, as before
+            out[has_nan] = np.nanpercentile(windows[has_nan], q, axis=1)
+    return out
 
 
 def _peaks(f: np.ndarray, half: int, prominence: float) -> np.ndarray:

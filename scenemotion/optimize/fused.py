@@ -8,6 +8,8 @@ moves each way costs a fraction of it. `losses.jump_loss` is the reference the t
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 import torch
@@ -76,3 +78,174 @@ class JumpLoss(torch.autograd.Function):
 def jump_loss(vertices: Tensor, allowed_m: Tensor) -> Tensor:
     """`(B,)` the jump term (`losses.jump_loss`), compiled; the vertices need at least 2 frames."""
     return JumpLoss.apply(vertices, allowed_m)
+
+
+# ---- the scene terms: SDF, ground, penetration and support in one pass ---------------------------------------
+
+@numba.njit(cache=True, error_model="numpy")
+def _axis(p, origin, voxel, n):
+    """Along one axis: the grid coordinate clamped to the grid, its cell, the fraction, whether the point lies
+    on the grid (else the clamp has no gradient) and the metres it lies off it."""
+    u = (p - origin) / voxel
+    uc = min(max(u, 0.0), n - 1.0)
+    i = min(int(np.floor(uc)), n - 2)
+    return i, uc - i, 1.0 if (u >= 0.0 and u <= n - 1.0) else 0.0, (u - uc) * voxel
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _sdf_and_gradient(values, origin, voxel, px, py, pz):
+    """`GridSampleSDF` at one point: trilinear inside the grid, outside the clamped value continued by the distance
+    to the grid box with its sign; and its gradient (d/dx, d/dy, d/dz)."""
+    nx, ny, nz = values.shape
+    i, fx, in_x, ox = _axis(px, origin[0], voxel, nx)
+    j, fy, in_y, oy = _axis(py, origin[1], voxel, ny)
+    k, fz, in_z, oz = _axis(pz, origin[2], voxel, nz)
+    c000, c001 = values[i, j, k], values[i, j, k + 1]
+    c010, c011 = values[i, j + 1, k], values[i, j + 1, k + 1]
+    c100, c101 = values[i + 1, j, k], values[i + 1, j, k + 1]
+    c110, c111 = values[i + 1, j + 1, k], values[i + 1, j + 1, k + 1]
+    c00 = c000 + (c001 - c000) * fz
+    c01 = c010 + (c011 - c010) * fz
+    c10 = c100 + (c101 - c100) * fz
+    c11 = c110 + (c111 - c110) * fz
+    c0 = c00 + (c01 - c00) * fy
+    c1 = c10 + (c11 - c10) * fy
+    value = c0 + (c1 - c0) * fx
+    gx = (c1 - c0) * in_x / voxel
+    gy = ((1.0 - fx) * (c01 - c00) + fx * (c11 - c10)) * in_y / voxel
+    e0 = (1.0 - fy) * (c001 - c000) + fy * (c011 - c010)
+    e1 = (1.0 - fy) * (c101 - c100) + fy * (c111 - c110)
+    gz = ((1.0 - fx) * e0 + fx * e1) * in_z / voxel
+    away_sq = ox * ox + oy * oy + oz * oz
+    if away_sq > 0.0:
+        away = np.sqrt(max(away_sq, 1e-20))
+        sign = -1.0 if value < 0.0 else 1.0
+        value += sign * away
+        gx += sign * ox / away
+        gy += sign * oy / away
+        gz += sign * oz / away
+    return value, gx, gy, gz
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _ground_at(heights, g_origin, cell, default_z, px, py):
+    """`losses.GroundHeight` at one point: the nearest cell's height, `default_z` off the map."""
+    i = int(np.floor((px - g_origin[0]) / cell + 0.5))
+    j = int(np.floor((py - g_origin[1]) / cell + 0.5))
+    if i < 0 or j < 0 or i >= heights.shape[0] or j >= heights.shape[1]:
+        return default_z
+    return heights[i, j]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _scene_terms(verts, tolerance, values, origin, voxel, heights, g_origin, cell, default_z, margin, softness,
+                 pen, sup, g_verts, want_grad):
+    """Per sequence the penetration and support terms (`losses.penetration_loss`, `losses.support_loss`) of
+    `verts (B, T, M, 3)`, and with `want_grad` their per-vertex gradients `g_verts (2, B, T, M, 3)`."""
+    n_seq, n_frames, n_vert = verts.shape[0], verts.shape[1], verts.shape[2]
+    sdf = np.empty(n_vert)
+    grad = np.empty((n_vert, 3))
+    height = np.empty(n_vert)
+    gap = np.empty(n_vert)
+    gap_from_sdf = np.empty(n_vert, np.bool_)
+    for b in range(n_seq):
+        pen_total, sup_total = 0.0, 0.0
+        for t in range(n_frames):
+            frame_pen = 0.0
+            lowest = np.inf
+            for m in range(n_vert):
+                px, py, pz = verts[b, t, m, 0], verts[b, t, m, 1], verts[b, t, m, 2]
+                s, gx, gy, gz = _sdf_and_gradient(values, origin, voxel, px, py, pz)
+                h = pz - _ground_at(heights, g_origin, cell, default_z, px, py)
+                sdf[m], height[m] = s, h
+                grad[m, 0], grad[m, 1], grad[m, 2] = gx, gy, gz
+                depth = max(-h, 0.0)
+                scene = 0.0
+                if h >= 0.0:
+                    scene = max(-s - tolerance[b, t, m], 0.0)
+                depth += scene
+                frame_pen += depth * depth
+                if want_grad:  # d (depth^2) / d vertex
+                    w = 2.0 * depth
+                    g_verts[0, b, t, m, 0] = 0.0
+                    g_verts[0, b, t, m, 1] = 0.0
+                    g_verts[0, b, t, m, 2] = 0.0
+                    if h < 0.0:
+                        g_verts[0, b, t, m, 2] = -w
+                    elif scene > 0.0:
+                        g_verts[0, b, t, m, 0] = -w * gx
+                        g_verts[0, b, t, m, 1] = -w * gy
+                        g_verts[0, b, t, m, 2] = -w * gz
+                sc, hc = max(s, 0.0), max(h, 0.0)
+                gap_from_sdf[m] = sc <= hc
+                gap[m] = sc if sc <= hc else hc
+                lowest = min(lowest, gap[m])
+            pen_total += frame_pen
+            # soft minimum of the gaps: -softness * log(sum exp(-gap / softness)), shifted by the minimum
+            total = 0.0
+            for m in range(n_vert):
+                total += np.exp(-(gap[m] - lowest) / softness)
+            nearest = lowest - softness * np.log(total)
+            excess = max(nearest - margin, 0.0)
+            sup_total += excess * excess
+            if want_grad:
+                for m in range(n_vert):
+                    w = 2.0 * excess * np.exp(-(gap[m] - lowest) / softness) / total
+                    g_verts[1, b, t, m, 0] = 0.0
+                    g_verts[1, b, t, m, 1] = 0.0
+                    g_verts[1, b, t, m, 2] = 0.0
+                    if w == 0.0:
+                        continue
+                    if gap_from_sdf[m]:
+                        if sdf[m] > 0.0:
+                            g_verts[1, b, t, m, 0] = w * grad[m, 0]
+                            g_verts[1, b, t, m, 1] = w * grad[m, 1]
+                            g_verts[1, b, t, m, 2] = w * grad[m, 2]
+                    elif height[m] > 0.0:
+                        g_verts[1, b, t, m, 2] = w
+        pen[b] = pen_total / n_frames
+        sup[b] = sup_total / n_frames
+
+
+class SceneTerms(torch.autograd.Function):
+    """`(penetration (B,), support (B,))` of `losses.penetration_loss` and `losses.support_loss` for vertices
+    `(B, T, M, 3)` against a `GridSampleSDF` and a `GroundHeight`, differentiable in the vertices."""
+
+    @staticmethod
+    def forward(ctx, verts: Tensor, tolerance: Tensor, sdf_arrays: tuple, ground_arrays: tuple, margin: float,
+                softness: float):
+        v = verts.detach().contiguous().numpy()
+        tol = np.ascontiguousarray(np.broadcast_to(tolerance.detach().to(verts.dtype).numpy(), v.shape[:3]))
+        n_seq = v.shape[0]
+        pen, sup = np.empty(n_seq, v.dtype), np.empty(n_seq, v.dtype)
+        want = verts.requires_grad
+        g = np.empty((2, *v.shape), v.dtype) if want else np.empty((2, 1, 1, 1, 3), v.dtype)
+        _scene_terms(v, tol, *sdf_arrays, *ground_arrays, margin, softness, pen, sup, g, want)
+        ctx.grads = g
+        return torch.from_numpy(pen), torch.from_numpy(sup)
+
+    @staticmethod
+    def backward(ctx, g_pen: Tensor | None, g_sup: Tensor | None):
+        g = torch.from_numpy(ctx.grads)
+        n_frames = g.shape[2]
+        out = torch.zeros(g.shape[1:], dtype=g.dtype)
+        for weights, part in ((g_pen, g[0]), (g_sup, g[1])):
+            if weights is not None:
+                out += part * (weights.to(g.dtype) / n_frames)[:, None, None, None]
+        return out, None, None, None, None, None
+
+
+def scene_arrays(sdf: Any, dtype: torch.dtype) -> tuple | None:
+    """The numpy arrays `SceneTerms` reads of a `GridSampleSDF` (values (nx, ny, nz), origin, voxel), or None for
+    another lookup."""
+    from scenemotion.geometry.sdf_torch import GridSampleSDF
+
+    if not isinstance(sdf, GridSampleSDF):
+        return None
+    return sdf.numpy_arrays(dtype)
+
+
+def scene_terms(verts: Tensor, tolerance: Tensor, sdf_arrays: tuple, ground_arrays: tuple, margin: float,
+                softness: float = 0.002) -> tuple[Tensor, Tensor]:
+    """Penetration and support terms `(B,)` each, compiled (see `SceneTerms`)."""
+    return SceneTerms.apply(verts, tolerance, sdf_arrays, ground_arrays, float(margin), float(softness))

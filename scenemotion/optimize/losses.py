@@ -48,6 +48,13 @@ class GroundHeight:
         """A flat floor at height `z` everywhere."""
         return cls(torch.full((1, 1), float(z), dtype=dtype), torch.zeros(2, dtype=dtype), 1.0, float(z))
 
+    def numpy_arrays(self, dtype: torch.dtype) -> tuple:
+        """`(heights, origin_xy, cell_m, default_z)` with the arrays as contiguous numpy of `dtype`, for compiled
+        lookups (`optimize.fused`)."""
+        return (np.ascontiguousarray(self.heights.detach().cpu().to(dtype).numpy()),
+                np.ascontiguousarray(self.origin_xy.detach().cpu().to(dtype).numpy()), float(self.cell_m),
+                float(self.default_z))
+
     def __call__(self, xy: Tensor) -> Tensor:
         """Ground height `(...)` under world points `xy (..., 2)`."""
         xy = xy.detach().to(self.heights.dtype)

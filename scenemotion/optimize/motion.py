@@ -20,6 +20,7 @@ from scipy import ndimage
 from torch import Tensor
 
 import scenemotion.body.pose_code as pose_code
+import scenemotion.optimize.fused as fused
 import scenemotion.optimize.losses as losses
 from scenemotion.body.base import BodyModel
 from scenemotion.config import DEFAULT_MOTION_OPTIM, MotionOptimConfig
@@ -148,6 +149,7 @@ class MotionObjective:
         self.right = _positions_in(self.vertex_ids, body.parts["right_foot"])
         self.tolerance = penetration_tolerances(body, self.vertex_ids, config.penetration_contact_tolerance_m)
         self.active: Tensor | None = None  # (B, T, M) positions in vertex_ids the scene terms read; None: all
+        self._compiled_scene: tuple | None = None  # the arrays `fused.scene_terms` reads (() where it cannot)
         #: (T - 1,) bool: frames t and t + 1 follow each other in the motion (None: all do; see `optimize.windows`)
         self.contiguous = contiguous
         with torch.no_grad():
@@ -218,18 +220,30 @@ class MotionObjective:
         if self.active is not None and not full:
             scene_verts = torch.gather(verts, 2, self.active[..., None].expand(-1, -1, -1, 3))
             tolerance = self.tolerance[self.active]
-        sdf, height = self.sdf(scene_verts), scene_verts[..., 2] - self.ground(scene_verts[..., :2])
+        penetration, support = self._scene_terms(scene_verts, tolerance)
         return {
             "foot_contact": losses.foot_contact_loss(lowest, ground_z, self.stance),
             "foot_skate": losses.foot_skate_loss(centroid, self.stance, self.fps, self.contiguous),
-            "penetration": losses.penetration_loss(sdf, height, tolerance),
-            "support": losses.support_loss(sdf, height, self.config.support_margin_m),
+            "penetration": penetration,
+            "support": support,
             "smooth": losses.smoothness_loss(joints, transl, pose, self.acc0, self.contiguous),
             "jump": losses.jump_loss(verts, self.allowed_move),
             "fidelity": losses.trajectory_fidelity_loss(transl, self.transl0, orient, self.orient0),
             "pose_fidelity": losses.pose_fidelity_loss(pose, self.pose0),
             "anchor": losses.anchor_loss(pose, orient, transl, self.pose0, self.orient0, self.transl0, self.anchors),
         }
+
+    def _scene_terms(self, verts: Tensor, tolerance: Tensor) -> tuple[Tensor, Tensor]:
+        """Penetration and support `(B,)` of `verts (B, T, M, 3)`: compiled in one pass (`fused.scene_terms`) on
+        the CPU with a `GridSampleSDF`, else through autograd (`losses.penetration_loss`, `losses.support_loss`)."""
+        if self._compiled_scene is None:
+            sdf_arrays = fused.scene_arrays(self.sdf, verts.dtype) if verts.device.type == "cpu" else None
+            self._compiled_scene = (sdf_arrays, self.ground.numpy_arrays(verts.dtype)) if sdf_arrays else ()
+        if self._compiled_scene and verts.dtype in (torch.float32, torch.float64):
+            return fused.scene_terms(verts, tolerance, *self._compiled_scene, self.config.support_margin_m)
+        sdf, height = self.sdf(verts), verts[..., 2] - self.ground(verts[..., :2])
+        return (losses.penetration_loss(sdf, height, tolerance),
+                losses.support_loss(sdf, height, self.config.support_margin_m))
 
     def total(self, terms: dict[str, Tensor]) -> Tensor:
         """`(B,)` weighted sum of the terms per sequence (summed over sequences, each is optimised as if alone)."""
@@ -338,6 +352,31 @@ def held_pose_mask(held_pose: Any, pose_dim: int) -> Tensor | None:
     return mask if bool(mask.any()) else None
 
 
+def work_windows(whole: MotionObjective) -> FrameWindows | None:
+    """The stretches of `whole`'s motion the Adam steps pose (`optimize.windows`, `config.window_margin_frames`
+    either side of a frame that `needs_work`, in any sequence of the batch); None: every frame."""
+    config = whole.config
+    if config.window_margin_frames <= 0:
+        return None
+    windows = FrameWindows.around(whole.needs_work().any(0).numpy(), config.window_margin_frames,
+                                  2 * config.anchor_taper_frames)
+    return None if windows.complete else windows
+
+
+def work_objective(whole: MotionObjective, windows: FrameWindows | None,
+                   held: Tensor | None = None) -> tuple[MotionObjective, "ResidualMotion"]:
+    """The objective and residual the Adam steps work on: `whole`'s, or those of the `windows`' frames laid end to
+    end (their joins pinned as anchors, the terms blind across them, each stretch smoothed on its own)."""
+    if windows is None:
+        return whole, ResidualMotion(whole.pose0, whole.orient0, whole.transl0, whole.anchors, whole.config, held)
+    cut = lambda x: x[:, windows.index]  # noqa: E731
+    mask = cut(whole.anchors) | windows.pins[None]
+    p, o, t = cut(whole.pose0), cut(whole.orient0), cut(whole.transl0)
+    objective = MotionObjective(whole.body, whole.sdf, whole.ground, p, o, t, mask, whole.config, whole.fps,
+                                cut(whole.stance), windows.contiguous)
+    return objective, ResidualMotion(p, o, t, mask, whole.config, held, windows.segments)
+
+
 def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, global_orient: Any, transl: Any,
                     anchor_frames: Any = (), config: MotionOptimConfig = DEFAULT_MOTION_OPTIM,
                     fps: float = 30.0, stance: Any | None = None, held_pose: Any | None = None) -> MotionOptimResult:
@@ -363,11 +402,7 @@ def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, g
     with torch.no_grad():
         before = whole.summary(whole.terms(pose0, orient0, transl0, full=True))
     held = held_pose_mask(held_pose, pose0.shape[-1])
-    windows = None
-    if config.window_margin_frames > 0:  # the steps pose only the frames that need them (`optimize.windows`)
-        windows = FrameWindows.around(whole.needs_work().any(0).numpy(), config.window_margin_frames,
-                                      2 * config.anchor_taper_frames)
-        windows = None if windows.complete else windows
+    windows = work_windows(whole)
     if windows is not None and not len(windows.index):  # nothing to do: the input, as the best iterate would be
         squeeze = (lambda x: x[0]) if single else (lambda x: x)  # noqa: E731
         p, o = orthonormal_6d(pose0), orthonormal_6d(orient0)
@@ -376,15 +411,7 @@ def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, g
         return MotionOptimResult(pose=squeeze(p), global_orient=squeeze(o), transl=squeeze(transl0.clone()),
                                  stance=squeeze(whole.stance), losses_before=before, losses_after=after,
                                  seconds=time.perf_counter() - t0, iterations=0)
-    if windows is None:
-        objective = whole
-        residual = ResidualMotion(pose0, orient0, transl0, mask, config, held)
-    else:
-        cut = lambda x: x[:, windows.index]  # noqa: E731
-        sub_mask = cut(mask) | windows.pins[None]
-        objective = MotionObjective(body, sdf, ground, cut(pose0), cut(orient0), cut(transl0), sub_mask, config, fps,
-                                    cut(whole.stance), windows.contiguous)
-        residual = ResidualMotion(cut(pose0), cut(orient0), cut(transl0), sub_mask, config, held, windows.segments)
+    objective, residual = work_objective(whole, windows, held)
     iterations = config.iterations
     optimiser = torch.optim.Adam(residual.params, lr=config.lr)
     best = torch.full((len(pose0),), float("inf"), dtype=pose0.dtype)
