@@ -563,3 +563,17 @@ def test_the_compiled_scene_terms_are_the_autograd_ones(sdf, scene) -> None:
     (fast,) = torch.autograd.grad(((10 * pen + 100 * sup) * weights).sum(), v)
     (slow,) = torch.autograd.grad(((10 * pen_ref + 100 * sup_ref) * weights).sum(), v)
     assert float((fast - slow).abs().max()) < 1e-4 * float(slow.abs().max())
+
+
+def test_the_compiled_smoothing_is_the_torch_one() -> None:
+    from scenemotion.optimize import fused
+    from scenemotion.optimize.motion import smooth_in_time, temporal_kernel
+
+    g = torch.Generator().manual_seed(4)
+    x = torch.randn(2, 40, 5, generator=g, dtype=torch.float64, requires_grad=True)
+    kernel = temporal_kernel(2.0, torch.float64)
+    for segments in (None, [(0, 3), (3, 25), (25, 40)]):
+        sources = fused.smoothing_sources(40, len(kernel) // 2, segments)
+        fast, slow = fused.smooth_in_time(x, kernel.numpy(), sources), smooth_in_time(x, kernel, segments)
+        assert torch.allclose(fast, slow, rtol=1e-12, atol=1e-12)
+        assert torch.autograd.gradcheck(lambda y: fused.smooth_in_time(y, kernel.numpy(), sources), (x,))

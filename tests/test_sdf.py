@@ -129,3 +129,20 @@ def test_sign_is_right_inside_furniture_and_in_free_air_of_a_non_watertight_samp
     air = air[dist > 0.1]
     assert len(air) > 50
     assert (grid.query(air) > 0).all()
+
+
+def test_region_at_reads_the_nearest_sample_and_outside_off_the_grid():
+    from scenemotion.geometry.sdf import SDFGrid
+
+    spec = GridSpec(origin=(1.0, -2.0, 0.5), voxel_m=0.1, shape=(4, 5, 3))
+    region = np.arange(60, dtype=np.uint8).reshape(4, 5, 3) % 3
+    values = np.where(region == 0, 0.1, -0.1).astype(np.float32)
+    grid = SDFGrid(spec, values, region=region)
+    ijk = np.array([[0, 0, 0], [3, 4, 2], [2, 1, 1], [1, 3, 2]])
+    at_samples = np.asarray(spec.origin) + ijk * spec.voxel_m
+    jitter = np.array([0.04, -0.04, 0.03])  # within half a voxel: the same nearest sample
+    assert grid.region_at(at_samples + jitter).tolist() == region[tuple(ijk.T)].tolist()
+    off = np.array([[0.9, -2.0, 0.5], [1.0, -1.45, 0.5], [1.0, -2.0, 0.76]])  # just past a face of the grid
+    assert grid.region_at(off).tolist() == [2, 2, 2]
+    without = SDFGrid(spec, values)  # no region array: free where the SDF is >= 0, else solid
+    assert without.region_at(at_samples[None]).tolist() == [np.where(values[tuple(ijk.T)] >= 0, 0, 1).tolist()]

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import igl
+import numba
 import numpy as np
 import open3d as o3d
 from scipy import ndimage
@@ -67,13 +68,9 @@ class SDFGrid:
     def region_at(self, points: np.ndarray) -> np.ndarray:
         """Region (...,) uint8 of the nearest sample to points (..., 3); outside the grid: outside (2)."""
         pts = np.asarray(points, dtype=np.float64)
-        ijk = np.rint((pts.reshape(-1, 3) - self.spec.origin) / self.spec.voxel_m).astype(np.int64)
-        inside = ((ijk >= 0) & (ijk < np.array(self.spec.shape))).all(axis=1)
-        out = np.full(len(ijk), 2, dtype=np.uint8)
-        if self.region is None:
-            out[inside] = np.where(self.values[tuple(ijk[inside].T)] >= 0, 0, 1)
-        else:
-            out[inside] = self.region[tuple(ijk[inside].T)]
+        region = self.region if self.region is not None else np.where(self.values >= 0, 0, 1).astype(np.uint8)
+        out = _nearest_region(np.ascontiguousarray(pts.reshape(-1, 3)), np.asarray(self.spec.origin, np.float64),
+                              float(self.spec.voxel_m), region)
         return out.reshape(pts.shape[:-1])
 
     def query_with_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -198,3 +195,20 @@ def trilinear(values: np.ndarray, origin: np.ndarray, voxel_m: float, points: np
         grad[away] += sign[away, None] * outside[away] / out_dist[away, None]
         grad = grad.reshape(pts.shape)
     return out.reshape(pts.shape[:-1]), grad
+
+
+@numba.njit(cache=True)
+def _nearest_region(points: np.ndarray, origin: np.ndarray, voxel_m: float, region: np.ndarray) -> np.ndarray:
+    """`SDFGrid.region_at` in one loop (the numpy version's rint, bounds and gather; a sample's worth of body
+    vertices is ~700k points, read twice per sample)."""
+    nx, ny, nz = region.shape
+    out = np.empty(len(points), np.uint8)
+    for n in range(len(points)):
+        i = int(np.rint((points[n, 0] - origin[0]) / voxel_m))
+        j = int(np.rint((points[n, 1] - origin[1]) / voxel_m))
+        k = int(np.rint((points[n, 2] - origin[2]) / voxel_m))
+        if i < 0 or j < 0 or k < 0 or i >= nx or j >= ny or k >= nz:
+            out[n] = 2
+        else:
+            out[n] = region[i, j, k]
+    return out

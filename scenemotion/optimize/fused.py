@@ -249,3 +249,69 @@ def scene_terms(verts: Tensor, tolerance: Tensor, sdf_arrays: tuple, ground_arra
                 softness: float = 0.002) -> tuple[Tensor, Tensor]:
     """Penetration and support terms `(B,)` each, compiled (see `SceneTerms`)."""
     return SceneTerms.apply(verts, tolerance, sdf_arrays, ground_arrays, float(margin), float(softness))
+
+
+# ---- the residuals' smoothing in time -------------------------------------------------------------------------
+
+def smoothing_sources(n_frames: int, radius: int, segments=None) -> np.ndarray:
+    """`(T, 2 r + 1)` the frame each tap of `motion.smooth_in_time` reads for each frame: frame t + k − r,
+    clamped to the run `(start, end)` of `segments` that holds t (the whole motion when None)."""
+    runs = [(0, n_frames)] if segments is None else list(segments)
+    out = np.empty((n_frames, 2 * radius + 1), np.int64)
+    taps = np.arange(-radius, radius + 1)
+    for a, b in runs:
+        t = np.arange(a, b)[:, None]
+        out[a:b] = np.clip(t + taps[None], a, b - 1)
+    return out
+
+
+@numba.njit(cache=True)
+def _smooth_forward(x, kernel, sources, out):
+    n_seq, n_frames, n_ch = x.shape
+    for b in range(n_seq):
+        for t in range(n_frames):
+            for c in range(n_ch):
+                out[b, t, c] = 0.0
+            for k in range(len(kernel)):
+                w = kernel[k]
+                s = sources[t, k]
+                for c in range(n_ch):
+                    out[b, t, c] += w * x[b, s, c]
+
+
+@numba.njit(cache=True)
+def _smooth_backward(g, kernel, sources, g_x):
+    n_seq, n_frames, n_ch = g.shape
+    g_x[:] = 0.0
+    for b in range(n_seq):
+        for t in range(n_frames):
+            for k in range(len(kernel)):
+                w = kernel[k]
+                s = sources[t, k]
+                for c in range(n_ch):
+                    g_x[b, s, c] += w * g[b, t, c]
+
+
+class SmoothInTime(torch.autograd.Function):
+    """`motion.smooth_in_time` of `x (B, T, C)` with taps `kernel (2 r + 1,)` reading `sources` (from
+    `smoothing_sources`), differentiable in `x`."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, kernel: np.ndarray, sources: np.ndarray) -> Tensor:
+        xs = x.detach().contiguous().numpy()
+        out = torch.empty(x.shape, dtype=x.dtype)
+        _smooth_forward(xs, kernel.astype(xs.dtype), sources, out.numpy())
+        ctx.saved = (kernel.astype(xs.dtype), sources, x.shape, x.dtype)
+        return out
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        kernel, sources, shape, dtype = ctx.saved
+        g_x = torch.empty(shape, dtype=dtype)
+        _smooth_backward(g.to(dtype).contiguous().numpy(), kernel, sources, g_x.numpy())
+        return g_x, None, None
+
+
+def smooth_in_time(x: Tensor, kernel: np.ndarray, sources: np.ndarray) -> Tensor:
+    """The residuals' smoothing in time, compiled (see `SmoothInTime`)."""
+    return SmoothInTime.apply(x, kernel, sources)

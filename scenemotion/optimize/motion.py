@@ -326,6 +326,11 @@ class ResidualMotion:
         self.segments = segments  # smoothed each on its own (`optimize.windows`); None: one run
         self.params = [torch.zeros_like(x, requires_grad=True) for x in self.initial]
         self.kernel = temporal_kernel(config.residual_sigma_frames, pose0.dtype)
+        # on the CPU the smoothing is one compiled loop each way (`fused.smooth_in_time`)
+        self._compiled = None
+        if self.kernel is not None and pose0.device.type == "cpu" and pose0.dtype in (torch.float32, torch.float64):
+            self._compiled = (self.kernel.numpy(),
+                              fused.smoothing_sources(pose0.shape[1], len(self.kernel) // 2, segments))
         self.free = (anchor_taper(anchors, config.anchor_taper_frames) if config.pin_anchors
                      else torch.ones_like(anchors, dtype=pose0.dtype)).to(pose0.dtype)[..., None]
         # (D,) 1 where the pose code may change, 0 at the held features
@@ -334,7 +339,10 @@ class ResidualMotion:
     def motion(self, params: Sequence[Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """`(pose, global_orient, transl)`, each `(B, T, ·)`, for `params` (default: the live parameters)."""
         params = self.params if params is None else params
-        deltas = [smooth_in_time(r, self.kernel, self.segments) * self.free for r in params]
+        if self._compiled is not None:
+            deltas = [fused.smooth_in_time(r, *self._compiled) * self.free for r in params]
+        else:
+            deltas = [smooth_in_time(r, self.kernel, self.segments) * self.free for r in params]
         if self.pose_free is not None:
             deltas[0] = deltas[0] * self.pose_free
         return self.initial[0] + deltas[0], self.initial[1] + deltas[1], self.initial[2] + deltas[2]
