@@ -4,7 +4,8 @@ backward (an `autograd.Function`), for the CPU.
 The motion optimisation poses hundreds of frames a step; through autograd the tree's 13 levels cost ~25 small
 tensor operations each way (3×3 products, gathers, their index-put backwards), 15–22 ms of a 45–50 ms step, almost
 all of it per-operation overhead (docs/performance.md). Here a frame's whole tree is one loop in numba, forward
-and backward. `tree_transforms_torch` is the same computation in plain torch: the path for other devices, and the
+and backward, the 6D codes' Gram–Schmidt included (`pose_transforms`). `AnnyBody._tree_transforms_torch` is the
+same computation in plain torch: the path for other devices (or `AnnyBody.compiled_kinematics = False`), and the
 reference the tests compare against.
 
 Convention (Anny's `local-ref`): bone `j` (joint `j`, parent `p`) has `H_j = H_p L_j` and
@@ -19,6 +20,8 @@ import numba
 import numpy as np
 import torch
 from torch import Tensor
+
+EPS = 1e-8  #: as `pose_code.sixd_to_rotmat`: a column's norm is clamped to at least this
 
 
 @numba.njit(cache=True)
@@ -127,9 +130,6 @@ class TreeTransforms(torch.autograd.Function):
                   g_rows.to(dtype).contiguous().numpy(), g_heads.to(dtype).contiguous().numpy(),
                   g_local.numpy(), g_root.numpy(), g_transl.numpy())
         return g_local, g_root, g_transl, None, None, None, None, None
-
-
-EPS = 1e-8  #: as `pose_code.sixd_to_rotmat`: a column's norm is clamped to at least this
 
 
 @numba.njit(cache=True)

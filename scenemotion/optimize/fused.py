@@ -1,9 +1,15 @@
-"""Loss terms of the motion optimisation compiled with a hand-written backward, for the CPU, where the same term
-through autograd is many passes over a large tensor.
+"""Parts of the motion optimisation's Adam step compiled with numba, each an `autograd.Function` with a hand-written
+backward, for the CPU, where the same computation through autograd is many passes over a large tensor and
+their per-operation overhead (docs/performance.md, "Throughput"):
 
-`jump_loss`: the (B, T − 1, K) vertex moves of a 341-vertex subset over 500 frames through autograd's norm,
-subtract, clamp, square and sum (and their backwards) cost 6.6 ms of a 33 ms Adam step; one loop over the
-moves each way costs a fraction of it. `losses.jump_loss` is the reference the tests compare against.
+- `jump_loss`: the (B, T − 1, K) vertex moves of a 341-vertex subset over 500 frames through autograd's norm,
+  subtract, clamp, square and sum (and their backwards) cost 5.7 ms of a step, one loop each way 2.6 ms;
+- `scene_terms`: penetration and support — the SDF's trilinear lookup and its gradient (`GridSampleSDF`'s
+  values), the ground map (`GroundHeight`), both terms — in one pass (7.6 → ~3 ms on the active vertices);
+- `smooth_in_time`: the residuals' Gaussian smoothing in time (2.5 → 0.9 ms).
+
+Their autograd versions (`losses.jump_loss_reference`, `losses.penetration_loss` and `losses.support_loss`,
+`motion.smooth_in_time`) are the references the tests compare against, and the path on other devices.
 """
 
 from __future__ import annotations
