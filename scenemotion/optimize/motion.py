@@ -394,7 +394,9 @@ def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, g
     `ground`: the scene's `FloorMaps`, a `GroundHeight` or a flat floor height; `anchor_frames`: the
     frames `(N,)` (or `(B, N)`) of the interaction anchors, kept exactly (`pin_anchors`) or by the
     anchor term. Adam (`config.lr`) for `config.iterations` steps on smoothed residuals added to the
-    input; the iterate with the lowest objective is returned (never worse than the input). No
+    input, on the frames that need work and `config.window_margin_frames` either side (`work_windows`; the other
+    frames are returned as they came); the iterate with the lowest objective is returned (never worse than the
+    input). No
     randomness: the same input gives the same output. CPU, in the body's dtype. `stance (…, T, 2)` bool:
     the feet the contact and skate terms hold (default: those the input has slow and low). `held_pose (D,)`
     bool: pose code features the steps leave as the input has them (`MotionCompletion.static_pose_features`:
