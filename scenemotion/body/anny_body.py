@@ -142,7 +142,7 @@ class AnnyBody(BodyModel):
         self._level_parents = [torch.tensor(pos) for _, pos in self._levels]
         #: pose through `kinematics` (compiled, hand-written backward) on the CPU; False: plain torch level by level
         self.compiled_kinematics = True
-        self._tree = JointTree(self.parents, self.bone_offsets, self.bind_rotations, self.bind_joints)
+        self._tree = JointTree(self.parents, order, self.bone_offsets, self.bind_rotations, self.bind_joints)
         # the rest mesh is the zero pose (identity code), standing on z = 0
         self.register_buffer("rest_vertices", torch.zeros(n_vert, 3, dtype=dtype), persistent=False)
         with torch.no_grad():

@@ -99,37 +99,51 @@ def _backward(local, rot, order, parent, offsets, bind_rot, bind_joints, g_rows,
                 g_root[b, r, c] = g_rot[0, r, c]
 
 
+def _tree_forward(tree: "JointTree", local: np.ndarray, root: np.ndarray,
+                  transl: np.ndarray) -> tuple[np.ndarray, Tensor, Tensor]:
+    """`_forward` on numpy inputs of one dtype: the world rotations `(B, J, 3, 3)` (kept for the backward), the
+    heads `(B, J, 3)` and the skinning rows `(B, 3, 4 J)`."""
+    n_frames, n_joints = local.shape[0], len(tree.parent)
+    dtype = torch.from_numpy(local).dtype
+    rot = np.empty((n_frames, n_joints, 3, 3), local.dtype)
+    heads = torch.empty(n_frames, n_joints, 3, dtype=dtype)
+    rows = torch.empty(n_frames, 3, 4 * n_joints, dtype=dtype)
+    _forward(local, root, transl, tree.order, tree.parent, *tree.arrays(dtype), rot, heads.numpy(), rows.numpy())
+    return rot, heads, rows
+
+
+def _tree_backward(tree: "JointTree", local: np.ndarray, rot: np.ndarray, g_rows: Tensor | None,
+                   g_heads: Tensor | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`_backward`: the gradients of the bone rotations, the root and the root position (numpy) from those of
+    the rows and heads `_tree_forward` made (None: zero)."""
+    n_frames, n_joints = rot.shape[0], rot.shape[1]
+    dtype = torch.from_numpy(rot).dtype
+    g_rows = torch.zeros(n_frames, 3, 4 * n_joints, dtype=dtype) if g_rows is None else g_rows
+    g_heads = torch.zeros(n_frames, n_joints, 3, dtype=dtype) if g_heads is None else g_heads
+    g_local = np.empty_like(local)
+    g_root = np.empty((n_frames, 3, 3), rot.dtype)
+    g_transl = np.empty((n_frames, 3), rot.dtype)
+    _backward(local, rot, tree.order, tree.parent, *tree.arrays(dtype), g_rows.to(dtype).contiguous().numpy(),
+              g_heads.to(dtype).contiguous().numpy(), g_local, g_root, g_transl)
+    return g_local, g_root, g_transl
+
+
 class TreeTransforms(torch.autograd.Function):
     """`(rows (B, 3, 4 J), heads (B, J, 3))` of `tree_transforms`, differentiable in `local`, `root`, `transl`."""
 
     @staticmethod
-    def forward(ctx, local: Tensor, root: Tensor, transl: Tensor, order: np.ndarray, parent: np.ndarray,
-                offsets: np.ndarray, bind_rot: np.ndarray, bind_joints: np.ndarray):
-        n_frames, n_joints = local.shape[0], offsets.shape[0]
-        dtype = local.dtype
-        rot = torch.empty(n_frames, n_joints, 3, 3, dtype=dtype)
-        heads = torch.empty(n_frames, n_joints, 3, dtype=dtype)
-        rows = torch.empty(n_frames, 3, 4 * n_joints, dtype=dtype)
+    def forward(ctx, local: Tensor, root: Tensor, transl: Tensor, tree: "JointTree"):
         local_np = local.detach().contiguous().numpy()
-        _forward(local_np, root.detach().contiguous().numpy(), transl.detach().contiguous().numpy(), order, parent,
-                 offsets, bind_rot, bind_joints, rot.numpy(), heads.numpy(), rows.numpy())
-        ctx.saved = (local_np, rot.numpy(), order, parent, offsets, bind_rot, bind_joints)
+        rot, heads, rows = _tree_forward(tree, local_np, root.detach().contiguous().numpy(),
+                                         transl.detach().contiguous().numpy())
+        ctx.saved = (tree, local_np, rot)
         return rows, heads
 
     @staticmethod
     def backward(ctx, g_rows: Tensor | None, g_heads: Tensor | None):
-        local_np, rot, order, parent, offsets, bind_rot, bind_joints = ctx.saved
-        n_frames, n_joints = rot.shape[0], rot.shape[1]
-        dtype = torch.from_numpy(rot).dtype
-        g_rows = torch.zeros(n_frames, 3, 4 * n_joints, dtype=dtype) if g_rows is None else g_rows
-        g_heads = torch.zeros(n_frames, n_joints, 3, dtype=dtype) if g_heads is None else g_heads
-        g_local = torch.empty(local_np.shape, dtype=dtype)
-        g_root = torch.empty(n_frames, 3, 3, dtype=dtype)
-        g_transl = torch.empty(n_frames, 3, dtype=dtype)
-        _backward(local_np, rot, order, parent, offsets, bind_rot, bind_joints,
-                  g_rows.to(dtype).contiguous().numpy(), g_heads.to(dtype).contiguous().numpy(),
-                  g_local.numpy(), g_root.numpy(), g_transl.numpy())
-        return g_local, g_root, g_transl, None, None, None, None, None
+        tree, local, rot = ctx.saved
+        grads = _tree_backward(tree, local, rot, g_rows, g_heads)
+        return (*(torch.from_numpy(g) for g in grads), None)
 
 
 @numba.njit(cache=True)
@@ -202,56 +216,37 @@ class PoseTransforms(torch.autograd.Function):
     """`tree_transforms` from 6D codes (the pose code `(B, 6 (J-1))` and root `(B, 6)`), Gram–Schmidt included."""
 
     @staticmethod
-    def forward(ctx, pose: Tensor, orient: Tensor, transl: Tensor, order: np.ndarray, parent: np.ndarray,
-                offsets: np.ndarray, bind_rot: np.ndarray, bind_joints: np.ndarray):
-        n_frames, n_joints = pose.shape[0], offsets.shape[0]
-        dtype = pose.dtype
-        sixd = pose.detach().contiguous().numpy().reshape(n_frames, n_joints - 1, 6)
+    def forward(ctx, pose: Tensor, orient: Tensor, transl: Tensor, tree: "JointTree"):
+        n_frames, n_bones = pose.shape[0], len(tree.parent) - 1
+        sixd = pose.detach().contiguous().numpy().reshape(n_frames, n_bones, 6)
         root6 = orient.detach().contiguous().numpy()
-        local = np.empty((n_frames, n_joints - 1, 3, 3), sixd.dtype)
+        local = np.empty((n_frames, n_bones, 3, 3), sixd.dtype)
         root = np.empty((n_frames, 3, 3), sixd.dtype)
         _codes_to_rotations(sixd, root6, local, root)
-        rot = np.empty((n_frames, n_joints, 3, 3), sixd.dtype)
-        heads = torch.empty(n_frames, n_joints, 3, dtype=dtype)
-        rows = torch.empty(n_frames, 3, 4 * n_joints, dtype=dtype)
-        _forward(local, root, transl.detach().contiguous().numpy(), order, parent, offsets, bind_rot, bind_joints,
-                 rot, heads.numpy(), rows.numpy())
-        ctx.saved = (sixd, root6, local, rot, order, parent, offsets, bind_rot, bind_joints)
+        rot, heads, rows = _tree_forward(tree, local, root, transl.detach().contiguous().numpy())
+        ctx.saved = (tree, sixd, root6, local, rot)
         return rows, heads
 
     @staticmethod
     def backward(ctx, g_rows: Tensor | None, g_heads: Tensor | None):
-        sixd, root6, local, rot, order, parent, offsets, bind_rot, bind_joints = ctx.saved
-        n_frames, n_joints = rot.shape[0], rot.shape[1]
-        dtype = torch.from_numpy(rot).dtype
-        g_rows = torch.zeros(n_frames, 3, 4 * n_joints, dtype=dtype) if g_rows is None else g_rows
-        g_heads = torch.zeros(n_frames, n_joints, 3, dtype=dtype) if g_heads is None else g_heads
-        g_local = np.empty_like(local)
-        g_root = np.empty((n_frames, 3, 3), rot.dtype)
-        g_transl = torch.empty(n_frames, 3, dtype=dtype)
-        _backward(local, rot, order, parent, offsets, bind_rot, bind_joints,
-                  g_rows.to(dtype).contiguous().numpy(), g_heads.to(dtype).contiguous().numpy(),
-                  g_local, g_root, g_transl.numpy())
-        g_pose = torch.empty(n_frames, (n_joints - 1) * 6, dtype=dtype)
-        g_orient = torch.empty(n_frames, 6, dtype=dtype)
-        _codes_backward(sixd, root6, g_local, g_root, g_pose.numpy().reshape(sixd.shape), g_orient.numpy())
-        return g_pose, g_orient, g_transl, None, None, None, None, None
+        tree, sixd, root6, local, rot = ctx.saved
+        g_local, g_root, g_transl = _tree_backward(tree, local, rot, g_rows, g_heads)
+        g_sixd, g_root6 = np.empty_like(sixd), np.empty_like(root6)
+        _codes_backward(sixd, root6, g_local, g_root, g_sixd, g_root6)
+        return (torch.from_numpy(g_sixd.reshape(len(sixd), -1)), torch.from_numpy(g_root6),
+                torch.from_numpy(g_transl), None)
 
 
 class JointTree:
-    """A joint tree's constants for `tree_transforms`: topological order, parents, bone offsets `(J, 3)`, the
-    bind rotations `(J, 3, 3)` and bind joints `(J, 3)`, as numpy arrays of one dtype."""
+    """A joint tree's constants for `tree_transforms`: an order with parents before children (the body's
+    `kinematic_levels` flattened), parents, bone offsets `(J, 3)`, the bind rotations `(J, 3, 3)` and bind joints
+    `(J, 3)`, as numpy arrays of one dtype."""
 
-    def __init__(self, parents: tuple[int, ...], offsets: Tensor, bind_rotations: Tensor, bind_joints: Tensor) -> None:
-        if parents[0] != -1 and parents[0] != 0:
-            raise ValueError(f"joint 0 must be the root (parent -1), got parent {parents[0]}")
-        order, seen = [0], {0}
-        while len(order) < len(parents):  # parents before children, each level in joint order
-            level = [j for j in range(1, len(parents)) if j not in seen and parents[j] in seen]
-            if not level:
-                raise ValueError("the joint parents do not form a tree rooted at joint 0")
-            order += level
-            seen.update(level)
+    def __init__(self, parents: tuple[int, ...], order: list[int], offsets: Tensor, bind_rotations: Tensor,
+                 bind_joints: Tensor) -> None:
+        if sorted(order) != list(range(len(parents))) or order[0] != 0 or any(
+                order.index(parents[j]) >= order.index(j) for j in order[1:]):
+            raise ValueError("order must list every joint once, the root (joint 0) first and parents before children")
         self.order = np.asarray(order, dtype=np.int64)
         self.parent = np.asarray([0, *parents[1:]], dtype=np.int64)
         self.constants: dict[torch.dtype, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -267,14 +262,10 @@ class JointTree:
 def tree_transforms(tree: JointTree, local: Tensor, root: Tensor, transl: Tensor) -> tuple[Tensor, Tensor]:
     """Skinning rows `(B, 3, 4 J)` and joint positions `(B, J, 3)` of `local (B, J-1, 3, 3)` bone rotations
     (bone `j - 1` turns joint `j`), `root (B, 3, 3)`, `transl (B, 3)`: compiled on the CPU, differentiable."""
-    offsets, bind_rot, bind_joints = tree.arrays(local.dtype)
-    return TreeTransforms.apply(local, root.to(local.dtype), transl.to(local.dtype), tree.order, tree.parent,
-                                offsets, bind_rot, bind_joints)
+    return TreeTransforms.apply(local, root.to(local.dtype), transl.to(local.dtype), tree)
 
 
 def pose_transforms(tree: JointTree, pose: Tensor, orient: Tensor, transl: Tensor) -> tuple[Tensor, Tensor]:
     """`tree_transforms` of a pose code `(B, 6 (J-1))` and a 6D root orientation `(B, 6)` (decoded by
     Gram–Schmidt as `pose_code.decode`), fused into the same compiled pass: skinning rows and joint positions."""
-    offsets, bind_rot, bind_joints = tree.arrays(pose.dtype)
-    return PoseTransforms.apply(pose, orient.to(pose.dtype), transl.to(pose.dtype), tree.order, tree.parent,
-                                offsets, bind_rot, bind_joints)
+    return PoseTransforms.apply(pose, orient.to(pose.dtype), transl.to(pose.dtype), tree)
