@@ -68,9 +68,10 @@ class SDFGrid:
     def region_at(self, points: np.ndarray) -> np.ndarray:
         """Region (...,) uint8 of the nearest sample to points (..., 3); outside the grid: outside (2)."""
         pts = np.asarray(points, dtype=np.float64)
-        region = self.region if self.region is not None else np.where(self.values >= 0, 0, 1).astype(np.uint8)
+        # without a region array, a sample is free where its SDF is >= 0, else solid (read per point, not per grid)
+        region = self.region if self.region is not None else np.zeros((0, 0, 0), np.uint8)
         out = _nearest_region(np.ascontiguousarray(pts.reshape(-1, 3)), np.asarray(self.spec.origin, np.float64),
-                              float(self.spec.voxel_m), region)
+                              float(self.spec.voxel_m), region, self.values)
         return out.reshape(pts.shape[:-1])
 
     def query_with_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -198,10 +199,12 @@ def trilinear(values: np.ndarray, origin: np.ndarray, voxel_m: float, points: np
 
 
 @numba.njit(cache=True)
-def _nearest_region(points: np.ndarray, origin: np.ndarray, voxel_m: float, region: np.ndarray) -> np.ndarray:
+def _nearest_region(points: np.ndarray, origin: np.ndarray, voxel_m: float, region: np.ndarray,
+                    values: np.ndarray) -> np.ndarray:
     """`SDFGrid.region_at` in one loop (the numpy version's rint, bounds and gather; a sample's worth of body
-    vertices is ~700k points, read twice per sample)."""
-    nx, ny, nz = region.shape
+    vertices is ~700k points, read twice per sample); an empty `region` reads free/solid from `values`."""
+    nx, ny, nz = values.shape
+    from_values = region.size == 0
     out = np.empty(len(points), np.uint8)
     for n in range(len(points)):
         i = int(np.rint((points[n, 0] - origin[0]) / voxel_m))
@@ -209,6 +212,8 @@ def _nearest_region(points: np.ndarray, origin: np.ndarray, voxel_m: float, regi
         k = int(np.rint((points[n, 2] - origin[2]) / voxel_m))
         if i < 0 or j < 0 or k < 0 or i >= nx or j >= ny or k >= nz:
             out[n] = 2
+        elif from_values:
+            out[n] = 0 if values[i, j, k] >= 0 else 1
         else:
             out[n] = region[i, j, k]
     return out

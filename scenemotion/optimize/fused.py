@@ -21,6 +21,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from scenemotion.geometry.sdf_torch import GridSampleSDF
+
 
 @numba.njit(cache=True, error_model="numpy")
 def _jump_forward(v, allowed, out):
@@ -244,8 +246,6 @@ class SceneTerms(torch.autograd.Function):
 def scene_arrays(sdf: Any, dtype: torch.dtype) -> tuple | None:
     """The numpy arrays `SceneTerms` reads of a `GridSampleSDF` (values (nx, ny, nz), origin, voxel), or None for
     another lookup."""
-    from scenemotion.geometry.sdf_torch import GridSampleSDF
-
     if not isinstance(sdf, GridSampleSDF):
         return None
     return sdf.numpy_arrays(dtype)

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+import scenemotion.optimize.fused as fused
 from scenemotion.geometry.floor import FloorMaps
 from scenemotion.geometry.sdf_torch import GridSampleSDF, TorchSDF  # noqa: F401 - GridSampleSDF: re-exported
 
@@ -240,9 +241,7 @@ def jump_loss(vertices: Tensor, allowed_m: Tensor) -> Tensor:
     if vertices.shape[1] < 2:
         return vertices.new_zeros(vertices.shape[0])
     if vertices.device.type == "cpu" and vertices.dtype in (torch.float32, torch.float64):
-        from scenemotion.optimize.fused import jump_loss as compiled  # the same term, one loop each way
-
-        return compiled(vertices, allowed_m)
+        return fused.jump_loss(vertices, allowed_m)  # the same term, one loop each way
     return jump_loss_reference(vertices, allowed_m)
 
 

@@ -414,33 +414,9 @@ def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, g
     held = held_pose_mask(held_pose, pose0.shape[-1])
     windows = work_windows(whole)
     if windows is not None and not len(windows.index):  # nothing to do: the input, as the best iterate would be
-        squeeze = (lambda x: x[0]) if single else (lambda x: x)  # noqa: E731
-        p, o = orthonormal_6d(pose0), orthonormal_6d(orient0)
-        with torch.no_grad():
-            after = whole.summary(whole.terms(p, o, transl0, full=True))
-        return MotionOptimResult(pose=squeeze(p), global_orient=squeeze(o), transl=squeeze(transl0.clone()),
-                                 stance=squeeze(whole.stance), losses_before=before, losses_after=after,
-                                 seconds=time.perf_counter() - t0, iterations=0)
-    objective, residual = work_objective(whole, windows, held)
-    iterations = config.iterations
-    optimiser = torch.optim.Adam(residual.params, lr=config.lr)
-    best = torch.full((len(pose0),), float("inf"), dtype=pose0.dtype)
-    best_params = [x.detach().clone() for x in residual.params]
-    for step in range(iterations + 1):  # the last pass only scores the last step
-        optimiser.zero_grad(set_to_none=True)
-        with torch.set_grad_enabled(step < iterations):
-            terms = objective.terms(*residual.motion(), refresh=step % config.active_refresh_steps == 0)
-            total = objective.total(terms)  # (B,)
-        better = total.detach() < best  # per sequence: keep the parameters that gave its lowest loss so far
-        if bool(better.any()):
-            best = torch.where(better, total.detach(), best)
-            best_params = [torch.where(better[:, None, None], x.detach(), b)
-                           for x, b in zip(residual.params, best_params)]
-        if step < iterations:
-            total.sum().backward()
-            optimiser.step()
-    with torch.no_grad():
-        p, o, t = residual.motion(best_params)
+        p, o, t, iterations = pose0, orient0, transl0.clone(), 0
+    else:
+        p, o, t = _adam_steps(*work_objective(whole, windows, held), config)
         if windows is not None:  # the worked stretches back into the whole motion
             parts = []
             for whole_x, x in zip((pose0, orient0, transl0), (p, o, t)):
@@ -448,12 +424,38 @@ def optimize_motion(body: BodyModel, sdf: TorchSDF, ground: Ground, pose: Any, g
                 merged[:, windows.index] = x
                 parts.append(merged)
             p, o, t = parts
+        iterations = config.iterations
+    with torch.no_grad():
         p, o = orthonormal_6d(p), orthonormal_6d(o)
         after = whole.summary(whole.terms(p, o, t, full=True))
     squeeze = (lambda x: x[0]) if single else (lambda x: x)  # noqa: E731
     return MotionOptimResult(pose=squeeze(p), global_orient=squeeze(o), transl=squeeze(t),
                              stance=squeeze(whole.stance), losses_before=before, losses_after=after,
-                             seconds=time.perf_counter() - t0, iterations=config.iterations)
+                             seconds=time.perf_counter() - t0, iterations=iterations)
+
+
+def _adam_steps(objective: MotionObjective, residual: ResidualMotion,
+                config: MotionOptimConfig) -> tuple[Tensor, Tensor, Tensor]:
+    """`config.iterations` Adam steps on `residual` against `objective`; the motion of the iterate with the lowest
+    objective per sequence (the input when no step improved on it)."""
+    optimiser = torch.optim.Adam(residual.params, lr=config.lr)
+    best = torch.full((len(residual.params[0]),), float("inf"), dtype=residual.params[0].dtype)
+    best_params = [x.detach().clone() for x in residual.params]
+    for step in range(config.iterations + 1):  # the last pass only scores the last step
+        optimiser.zero_grad(set_to_none=True)
+        with torch.set_grad_enabled(step < config.iterations):
+            terms = objective.terms(*residual.motion(), refresh=step % config.active_refresh_steps == 0)
+            total = objective.total(terms)  # (B,)
+        better = total.detach() < best  # per sequence: keep the parameters that gave its lowest loss so far
+        if bool(better.any()):
+            best = torch.where(better, total.detach(), best)
+            best_params = [torch.where(better[:, None, None], x.detach(), b)
+                           for x, b in zip(residual.params, best_params)]
+        if step < config.iterations:
+            total.sum().backward()
+            optimiser.step()
+    with torch.no_grad():
+        return residual.motion(best_params)
 
 
 @dataclass(frozen=True)
