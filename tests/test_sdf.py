@@ -88,18 +88,30 @@ def test_torch_lookup_equals_numpy_and_its_autograd_gradient_equals_the_numpy_gr
     assert np.allclose(p.grad.numpy(), grad, atol=1e-5)
 
 
-def test_value_lookup_equals_the_corner_sum_of_the_gradient_lookup_inside_and_outside_the_grid(box_sdf):
-    # query() runs scipy's trilinear loop, query_with_gradient() the explicit eight-corner sum: one interpolant
+def test_compiled_lookup_equals_scipys_trilinear_inside_and_the_box_distance_rule_outside_the_grid(box_sdf):
+    # an independent interpolant: scipy's order-1 map_coordinates on the clamped grid coordinates, plus the
+    # distance to the grid box with the clamped value's sign; float32 points (body vertices) as float64 ones
+    from scipy import ndimage
+
     grid, center, _ = box_sdf
     rng = np.random.default_rng(2)
     pts = center + rng.uniform(-1.5, 1.5, size=(4000, 3))
     pts[:8] = grid.spec.origin + grid.spec.voxel_m * (np.array(grid.spec.shape) - 1) * rng.integers(0, 2, (8, 3))
-    outside = ~((pts >= grid.spec.origin) & (pts <= grid.spec.origin + grid.spec.voxel_m
-                                              * (np.array(grid.spec.shape) - 1))).all(1)
+    top = grid.spec.origin + grid.spec.voxel_m * (np.array(grid.spec.shape) - 1)
+    outside = ~((pts >= grid.spec.origin) & (pts <= top)).all(1)
     assert 100 < outside.sum() < len(pts) - 100
+    u = (pts - grid.spec.origin) / grid.spec.voxel_m
+    clamped = np.clip(u, 0.0, np.array(grid.spec.shape) - 1)
+    inner = ndimage.map_coordinates(grid.values, clamped.T, order=1, output=np.float64, prefilter=False)
+    away = np.linalg.norm((u - clamped) * grid.spec.voxel_m, axis=1)
+    expected = inner + np.where(inner < 0, -1.0, 1.0) * away
+    assert np.abs(grid.query(pts) - expected).max() < 1e-9
     values, _ = grid.query_with_gradient(pts)
-    assert np.abs(grid.query(pts) - values).max() < 1e-9
+    assert np.abs(values - expected).max() < 1e-9
+    as32 = pts.astype(np.float32)
+    assert np.abs(grid.query(as32) - grid.query(as32.astype(np.float64))).max() == 0.0
     assert grid.query(pts.reshape(40, 100, 3)).shape == (40, 100)
+    assert grid.query_with_gradient(pts.reshape(40, 100, 3))[1].shape == (40, 100, 3)
 
 
 def _furniture_probes(furniture_json):

@@ -14,7 +14,8 @@ import igl
 import numba
 import numpy as np
 import open3d as o3d
-from scipy import ndimage
+
+from scenemotion.geometry.trilinear import trilinear_points
 
 #: query points per open3d call: bounds peak memory on large grids (~60 MB a chunk)
 _QUERY_CHUNK = 1 << 20
@@ -154,48 +155,23 @@ def raycasting_scene(vertices: np.ndarray, faces: np.ndarray) -> o3d.t.geometry.
 
 def trilinear(values: np.ndarray, origin: np.ndarray, voxel_m: float, points: np.ndarray,
               with_gradient: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
-    """Trilinear interpolation of a (nx, ny, nz) grid at points (..., 3).
+    """Trilinear interpolation of a (nx, ny, nz) grid at points (..., 3) (float64), and with `with_gradient` its
+    gradient (..., 3).
 
     Points outside the grid are clamped to it and the distance to the grid box is added with the clamped
     value's sign: the room's SDF is negative at the grid's border (outside the room) and keeps growing
     in magnitude away from it; a positive border (a scene without walls) keeps growing positive.
+    One compiled loop (`geometry.trilinear`).
     """
-    pts = np.asarray(points, dtype=np.float64)
-    flat = pts.reshape(-1, 3)
-    shape = np.array(values.shape)
-    u = (flat - origin) / voxel_m
-    u_clamped = np.clip(u, 0.0, shape - 1)
-    outside = (u - u_clamped) * voxel_m
-    if not with_gradient:  # scipy's C loop: the same trilinear weights in float64, ~20x the numpy corner loop
-        out = ndimage.map_coordinates(values, u_clamped.T, order=1, output=np.float64, prefilter=False)
-        off = np.flatnonzero(outside.any(axis=1))
-        if len(off):
-            out[off] += np.where(out[off] < 0, -1.0, 1.0) * np.linalg.norm(outside[off], axis=1)
-        return out.reshape(pts.shape[:-1]), None
-    i0 = np.minimum(np.floor(u_clamped).astype(np.int64), shape - 2)
-    f = u_clamped - i0
-    out = np.zeros(len(flat))
-    grad = np.zeros((len(flat), 3)) if with_gradient else None
-    for corner in range(8):
-        c = np.array([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1])
-        idx = i0 + c
-        v = values[idx[:, 0], idx[:, 1], idx[:, 2]].astype(np.float64)
-        wts = np.where(c == 1, f, 1.0 - f)  # (N, 3) per-axis weights
-        out += v * wts.prod(axis=1)
-        if grad is not None:
-            sign = np.where(c == 1, 1.0, -1.0)
-            for d in range(3):
-                others = np.prod(np.delete(wts, d, axis=1), axis=1)
-                grad[:, d] += v * sign[d] * others / voxel_m
-    out_dist = np.linalg.norm(outside, axis=1)
-    sign = np.where(out < 0, -1.0, 1.0)
-    out += sign * out_dist
-    if grad is not None:
-        grad *= outside == 0  # clamped axes do not move the interpolated value
-        away = out_dist > 0
-        grad[away] += sign[away, None] * outside[away] / out_dist[away, None]
-        grad = grad.reshape(pts.shape)
-    return out.reshape(pts.shape[:-1]), grad
+    points = np.asarray(points)
+    if points.dtype not in (np.float32, np.float64):
+        points = points.astype(np.float64)
+    flat = np.ascontiguousarray(points.reshape(-1, 3))
+    out = np.empty(len(flat))
+    grad = np.empty((len(flat), 3)) if with_gradient else np.empty((0, 3))
+    trilinear_points(np.ascontiguousarray(values), np.asarray(origin, np.float64), float(voxel_m), flat, out, grad,
+                     with_gradient)
+    return out.reshape(points.shape[:-1]), (grad.reshape(points.shape) if with_gradient else None)
 
 
 @numba.njit(cache=True)

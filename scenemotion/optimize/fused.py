@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from scenemotion.geometry.sdf_torch import GridSampleSDF
+from scenemotion.geometry.trilinear import sdf_and_gradient
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -91,51 +92,6 @@ def jump_loss(vertices: Tensor, allowed_m: Tensor) -> Tensor:
 # ---- the scene terms: SDF, ground, penetration and support in one pass ---------------------------------------
 
 @numba.njit(cache=True, error_model="numpy")
-def _axis(p, origin, voxel, n):
-    """Along one axis: the grid coordinate clamped to the grid, its cell, the fraction, whether the point lies
-    on the grid (else the clamp has no gradient) and the metres it lies off it."""
-    u = (p - origin) / voxel
-    uc = min(max(u, 0.0), n - 1.0)
-    i = min(int(np.floor(uc)), n - 2)
-    return i, uc - i, 1.0 if (u >= 0.0 and u <= n - 1.0) else 0.0, (u - uc) * voxel
-
-
-@numba.njit(cache=True, error_model="numpy")
-def _sdf_and_gradient(values, origin, voxel, px, py, pz):
-    """`GridSampleSDF` at one point: trilinear inside the grid, outside the clamped value continued by the distance
-    to the grid box with its sign; and its gradient (d/dx, d/dy, d/dz)."""
-    nx, ny, nz = values.shape
-    i, fx, in_x, ox = _axis(px, origin[0], voxel, nx)
-    j, fy, in_y, oy = _axis(py, origin[1], voxel, ny)
-    k, fz, in_z, oz = _axis(pz, origin[2], voxel, nz)
-    c000, c001 = values[i, j, k], values[i, j, k + 1]
-    c010, c011 = values[i, j + 1, k], values[i, j + 1, k + 1]
-    c100, c101 = values[i + 1, j, k], values[i + 1, j, k + 1]
-    c110, c111 = values[i + 1, j + 1, k], values[i + 1, j + 1, k + 1]
-    c00 = c000 + (c001 - c000) * fz
-    c01 = c010 + (c011 - c010) * fz
-    c10 = c100 + (c101 - c100) * fz
-    c11 = c110 + (c111 - c110) * fz
-    c0 = c00 + (c01 - c00) * fy
-    c1 = c10 + (c11 - c10) * fy
-    value = c0 + (c1 - c0) * fx
-    gx = (c1 - c0) * in_x / voxel
-    gy = ((1.0 - fx) * (c01 - c00) + fx * (c11 - c10)) * in_y / voxel
-    e0 = (1.0 - fy) * (c001 - c000) + fy * (c011 - c010)
-    e1 = (1.0 - fy) * (c101 - c100) + fy * (c111 - c110)
-    gz = ((1.0 - fx) * e0 + fx * e1) * in_z / voxel
-    away_sq = ox * ox + oy * oy + oz * oz
-    if away_sq > 0.0:
-        away = np.sqrt(max(away_sq, 1e-20))
-        sign = -1.0 if value < 0.0 else 1.0
-        value += sign * away
-        gx += sign * ox / away
-        gy += sign * oy / away
-        gz += sign * oz / away
-    return value, gx, gy, gz
-
-
-@numba.njit(cache=True, error_model="numpy")
 def _ground_at(heights, g_origin, cell, default_z, px, py):
     """`losses.GroundHeight` at one point: the nearest cell's height, `default_z` off the map."""
     i = int(np.floor((px - g_origin[0]) / cell + 0.5))
@@ -163,7 +119,7 @@ def _scene_terms(verts, tolerance, values, origin, voxel, heights, g_origin, cel
             lowest = np.inf
             for m in range(n_vert):
                 px, py, pz = verts[b, t, m, 0], verts[b, t, m, 1], verts[b, t, m, 2]
-                s, gx, gy, gz = _sdf_and_gradient(values, origin, voxel, px, py, pz)
+                s, gx, gy, gz = sdf_and_gradient(values, origin, voxel, px, py, pz)
                 h = pz - _ground_at(heights, g_origin, cell, default_z, px, py)
                 sdf[m], height[m] = s, h
                 grad[m, 0], grad[m, 1], grad[m, 2] = gx, gy, gz
