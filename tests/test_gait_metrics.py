@@ -203,3 +203,25 @@ def test_the_procedural_walk_has_planted_stance_feet_and_walking_statistics_of_p
     assert 0.11 < g.swing_height_m < 0.2  # the ankle rises with the heel, then swings
     assert 0.025 < g.pelvis_bob_m < 0.05 and 0.03 < g.lateral_sway_m < 0.07
     assert g.alternation < -0.7 and g.stride_time_cv < 0.05
+
+
+def test_running_percentile_is_numpys_nanpercentile_of_each_shrinking_window():
+    import warnings
+
+    from scenemotion.metrics.gait import _running_percentile
+
+    rng = np.random.default_rng(4)
+    for trial in range(60):
+        n, half = int(rng.integers(1, 200)), int(rng.integers(0, 40))
+        x = rng.normal(size=n) * 10 ** rng.uniform(-3, 1)
+        if trial % 3 == 0:
+            x[rng.random(n) < 0.3] = np.nan
+        if trial % 4 == 0:
+            x = np.round(x, 1)  # ties
+        h = min(half, n - 1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN window
+            expected = np.array([np.nanpercentile(x[max(0, t - h):t + h + 1], 10.0) for t in range(n)])
+        got = _running_percentile(x, half, 10.0)
+        assert np.array_equal(np.isnan(got), np.isnan(expected))
+        assert np.array_equal(got[~np.isnan(got)], expected[~np.isnan(expected)])

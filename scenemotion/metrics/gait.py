@@ -49,10 +49,10 @@ Statistics that cannot be told from a segment (too few strikes or strides) are N
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 
+import numba
 import numpy as np
 
 from scenemotion.metrics.diversity import MetricInputError
@@ -195,19 +195,35 @@ def _moving_average(x: np.ndarray, width: int) -> np.ndarray:
 
 
 def _running_percentile(x: np.ndarray, half: int, q: float) -> np.ndarray:
-    """The `q`-th percentile of `x (T,)` within ± `half` frames of each frame (windows shrink at the ends)."""
-    half = max(0, min(int(half), len(x) - 1))
-    padded = np.pad(x, half, mode="constant", constant_values=np.nan)
-    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
-    # nanpercentile goes row by row in Python; only the rows that reach a NaN (the ends, or NaN input) need it
-    has_nan = np.isnan(windows).any(axis=1)
-    out = np.empty(len(windows))
-    out[~has_nan] = np.percentile(windows[~has_nan], q, axis=1)
-    if has_nan.any():
-        with np.errstate(all="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN window gives NaN, as before
-            out[has_nan] = np.nanpercentile(windows[has_nan], q, axis=1)
+    """The `q`-th percentile of `x (T,)` within ± `half` frames of each frame (windows shrink at the ends; NaN
+    values are left out, an all-NaN window gives NaN): numpy's linear percentile, one compiled loop (numpy's
+    nanpercentile goes row by row in Python)."""
+    x = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
+    out = np.empty(len(x))
+    _window_percentile(x, max(0, min(int(half), len(x) - 1)), float(q) / 100.0, out)
     return out
+
+
+@numba.njit(cache=True)
+def _window_percentile(x, half, quantile, out):
+    n = len(x)
+    buf = np.empty(2 * half + 1)
+    for t in range(n):
+        m = 0
+        for s in range(max(0, t - half), min(n, t + half + 1)):
+            if not np.isnan(x[s]):
+                buf[m] = x[s]
+                m += 1
+        if m == 0:
+            out[t] = np.nan
+            continue
+        w = np.sort(buf[:m])
+        at = quantile * (m - 1)
+        lo = int(np.floor(at))
+        hi = min(lo + 1, m - 1)
+        g = at - lo
+        d = w[hi] - w[lo]
+        out[t] = w[hi] - d * (1.0 - g) if g >= 0.5 else w[lo] + d * g  # numpy's lerp, both halves
 
 
 def _peaks(f: np.ndarray, half: int, prominence: float) -> np.ndarray:
