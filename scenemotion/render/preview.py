@@ -128,6 +128,7 @@ def write_preview(path: str | Path, scene: PreprocessedScene, path_xy: np.ndarra
     `global_orient (T, 6)` is given, else along world +y. World metres; `fps` sets the 0.5 s spacing.
     """
     import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
 
     transl, vertices = np.asarray(transl, dtype=np.float64), np.asarray(vertices, dtype=np.float64)
     faces, path_xy = np.asarray(faces, dtype=np.int64), np.asarray(path_xy, dtype=np.float64)
@@ -153,10 +154,11 @@ def write_preview(path: str | Path, scene: PreprocessedScene, path_xy: np.ndarra
     # top view: footprints every ~0.5 s, coloured by time; anchors filled in their action's colour
     cmap = plt.get_cmap("viridis")
     step = max(1, int(round(FOOTPRINT_EVERY_S * fps)))
-    for k in range(0, n_frames, step):
-        hull = _hull(vertices[k, :, :2])
-        ax.fill(hull[:, 0], hull[:, 1], facecolor="none", edgecolor=cmap(k / max(n_frames - 1, 1)), lw=0.6,
-                alpha=0.8, zorder=3)
+    shown = np.arange(0, n_frames, step)
+    outlines = [np.vstack([hull, hull[:1]]) for hull in (_hull(vertices[k, :, :2]) for k in shown)]
+    footprints = LineCollection(outlines, colors=cmap(shown / max(n_frames - 1, 1)), linewidths=0.6, alpha=0.8,
+                                zorder=3)  # one artist for all of them: a patch each cost 0.08 s per preview
+    ax.add_collection(footprints, autolim=False)
     ax.plot(transl[:, 0], transl[:, 1], color="tab:blue", lw=1.2, label="pelvis", zorder=4)
     ax.plot(path_xy[:, 0], path_xy[:, 1], "k--", lw=1.0, label="planned path", zorder=4)
     ax.scatter(*transl[0, :2], marker="o", s=30, color="tab:blue", zorder=6)
