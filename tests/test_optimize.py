@@ -577,3 +577,35 @@ def test_the_compiled_smoothing_is_the_torch_one() -> None:
         fast, slow = fused.smooth_in_time(x, kernel.numpy(), sources), smooth_in_time(x, kernel, segments)
         assert torch.allclose(fast, slow, rtol=1e-12, atol=1e-12)
         assert torch.autograd.gradcheck(lambda y: fused.smooth_in_time(y, kernel.numpy(), sources), (x,))
+
+
+def test_on_a_noisy_floor_millimetres_into_its_noise_give_the_steps_no_work(body, scene, sdf, clean_walk,
+                                                                           monkeypatch):
+    """The planted walk over a ground map with scan-like noise (3 mm Gaussian per cell, as `make-room --scan`'s
+    floors have): the map's roughness reads the noise (0 on the shell's flat floor); the frames that need work
+    because a sole lies within the noise of the map fall to a fraction of those counted without the allowance."""
+    from scenemotion.optimize import motion as optim
+    from scenemotion.optimize.footplant import plant_feet
+
+    flat = GroundHeight.from_floor(scene.floor)
+    assert flat.roughness_m() == 0.0
+    noise = np.random.default_rng(0).normal(0.0, 0.003, tuple(flat.heights.shape))
+    noisy = GroundHeight(flat.heights + torch.as_tensor(noise, dtype=flat.heights.dtype), flat.origin_xy,
+                         flat.cell_m, flat.default_z)
+    assert 0.0025 < noisy.roughness_m() < 0.0045
+    config = MotionOptimConfig()
+    planted = plant_feet(body, scene.floor, *(x.numpy() for x in clean_walk), FPS, config.plant)
+    pose, orient, transl = (torch.as_tensor(np.asarray(x))[None] for x in
+                            (planted.pose, planted.global_orient, planted.transl))
+    anchors = torch.zeros(pose.shape[:2], dtype=torch.bool)
+    stance = torch.as_tensor(planted.stance)[None]
+
+    def needing_work(ground) -> int:
+        objective = optim.MotionObjective(body, sdf, ground, pose, orient, transl, anchors, config, FPS, stance)
+        return int(objective.needs_work().sum())
+
+    on_flat, with_allowance = needing_work(flat), needing_work(noisy)
+    monkeypatch.setattr(optim, "WINDOW_NOISE_ALLOWANCE", 0.0)
+    without = needing_work(noisy)
+    assert needing_work(flat) == on_flat  # the allowance is nothing on a flat floor
+    assert without > 0.5 * pose.shape[1] and with_allowance < 0.5 * without, (on_flat, with_allowance, without)

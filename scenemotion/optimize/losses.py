@@ -56,6 +56,15 @@ class GroundHeight:
                 np.ascontiguousarray(self.origin_xy.detach().cpu().to(dtype).numpy()), float(self.cell_m),
                 float(self.default_z))
 
+    def roughness_m(self) -> float:
+        """The map's cell-to-cell noise: the robust standard deviation (1.4826 × median absolute value) of each
+        height less the median of its 3 × 3 neighbourhood. 0 on a flat or stepped floor; on a scan, its sensor
+        noise (~3 mm on `make-room --scan`'s 5 mm vertex noise), which no body can be held clear of."""
+        from scipy import ndimage
+
+        z = self.heights.detach().cpu().double().numpy()
+        return float(1.4826 * np.median(np.abs(z - ndimage.median_filter(z, size=3, mode="nearest"))))
+
     def __call__(self, xy: Tensor) -> Tensor:
         """Ground height `(...)` under world points `xy (..., 2)`."""
         xy = xy.detach().to(self.heights.dtype)

@@ -44,6 +44,9 @@ WINDOW_SKATE_MPS = 0.02
 #: ... and a frame whose nearest vertex is further than this from every surface (half the support margin: the
 #: optimisation's neighbours brought frames 2.1-2.7 cm up in the air within 2 cm when they were left out)
 WINDOW_GAP_M = 0.01
+#: on a noisy floor (a scan) the depth and foot thresholds are at least this many times its roughness
+#: (`GroundHeight.roughness_m`): millimetres into sensor noise give the steps nothing real to do
+WINDOW_NOISE_ALLOWANCE = 2.0
 
 Ground = GroundHeight | FloorMaps | float
 
@@ -180,10 +183,11 @@ class MotionObjective:
         surface, a stance foot more than `WINDOW_FOOT_GAP_M` off the ground or sliding faster than
         `WINDOW_SKATE_MPS` (between two stance frames, both count). The other terms start at 0."""
         centroid, lowest, verts = self._initial
+        noise = WINDOW_NOISE_ALLOWANCE * self.ground.roughness_m()
         sdf, height = self.sdf(verts), verts[..., 2] - self.ground(verts[..., :2])
-        deep = losses.penetration_depth(sdf, height, self.tolerance).amax(-1) > self.config.window_depth_m
+        deep = losses.penetration_depth(sdf, height, self.tolerance).amax(-1) > max(self.config.window_depth_m, noise)
         floating = torch.minimum(sdf.clamp_min(0.0), height.clamp_min(0.0)).amin(-1) > WINDOW_GAP_M
-        off = (((lowest - self.ground(centroid[..., :2])).abs() > WINDOW_FOOT_GAP_M) & self.stance).any(-1)
+        off = (((lowest - self.ground(centroid[..., :2])).abs() > max(WINDOW_FOOT_GAP_M, noise)) & self.stance).any(-1)
         need = deep | floating | off
         if centroid.shape[1] >= 2:
             speed = (centroid[:, 1:, :, :2] - centroid[:, :-1, :, :2]).norm(dim=-1) * self.fps
