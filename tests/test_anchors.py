@@ -217,3 +217,27 @@ def test_cli_writes_anchors_and_plot(tmp_path, checkpoint_dir):
     bad = CliRunner().invoke(app, ["anchors", str(scene), "--actions", "fly", "--out", str(out),
                                    "--checkpoints", str(checkpoint_dir), "--cache", str(tmp_path / "cache")])
     assert bad.exit_code == 2 and "unknown action 'fly'" in bad.output
+
+
+def test_compiled_coarse_scores_equal_the_numpy_terms_with_labels_and_a_bed(tmp_path, sample_room):
+    """`score_candidates`' compiled pass against `_terms(exact=False)` on the shipped bedroom (labels, a bed) for
+    body-sized point clouds all over it: the same voxels, so equal up to the float32 sums numpy makes."""
+    from scenemotion.anchors import placement
+
+    ctx = SceneContext(preprocess_scene(sample_room, DEFAULT_PREPROCESS, cache_root=tmp_path / "cache"), "bedroom_0")
+    assert ctx.scene.labels is not None and ctx.support_mask("bed", DEFAULT_ANCHORS).any()
+    rng = np.random.default_rng(0)
+    lo, hi = ctx.scene.sdf.spec.origin, ctx.scene.sdf.spec.origin + 0.05 * np.array(ctx.scene.sdf.spec.shape)
+    rotated = (rng.normal(0, [0.15, 0.15, 0.4], (3, 300, 3)) + [0, 0, 0.5]).astype(np.float32)  # (Y, S, 3)
+    transl = rng.uniform(lo - 0.3, [*(hi[:2] + 0.3), lo[2] + 1.0], (2000, 3)).astype(np.float32)
+    yaw_of = rng.integers(0, 3, len(transl))
+    is_contact = np.zeros(300, bool)
+    is_contact[rng.choice(300, 40, replace=False)] = True
+    for action in ("sit", "lie", "stand"):
+        got = [np.empty(len(transl)) for _ in range(4)]
+        placement._coarse_terms(ctx, rotated, transl, yaw_of, is_contact, action, DEFAULT_ANCHORS, *got)
+        want = placement._terms(ctx, rotated[yaw_of] + transl[:, None], is_contact, action, False, DEFAULT_ANCHORS)[:4]
+        for name, g, w in zip(("contact", "penetration", "semantic", "on support"), got, want):
+            assert np.allclose(g, w, rtol=1e-5, atol=1e-7), (action, name, np.abs(g - w).max())
+        assert np.ptp(got[1]) > 0.01 and (action != "lie" or 0 < got[3].mean() < 1)  # the terms vary over the room
+    assert (got[2] > 0).any()  # some lie candidates are on the wrong furniture or over no bed

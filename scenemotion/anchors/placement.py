@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Callable
 
+import numba
 import numpy as np
 import torch
 from scipy import ndimage
@@ -23,7 +24,6 @@ from scenemotion.config import AnchorConfig
 from scenemotion.errors import NoPlacementError
 from scenemotion.geometry.preprocessed import PreprocessedScene
 
-_CHUNK_POINTS = 2_000_000  #: SDF lookups per numpy call
 #: a vertex outside the room counts as this deep inside the scene
 OUTSIDE_DEPTH_M = 0.1
 
@@ -292,31 +292,89 @@ def _terms(ctx: SceneContext, points: np.ndarray, is_contact: np.ndarray, action
     return contact, pen, sem, on_support, np.maximum(-d, 0.0).max(-1)
 
 
+def _coarse_terms(ctx: SceneContext, rotated: np.ndarray, transl: np.ndarray, yaw_of: np.ndarray,
+                  is_contact: np.ndarray, action: str, config: AnchorConfig, contact: np.ndarray, pen: np.ndarray,
+                  sem: np.ndarray, on_support: np.ndarray) -> None:
+    """`_terms` with `exact=False` of the candidate bodies `rotated[yaw_of[n]] + transl[n]` (`rotated (Y, S, 3)`,
+    `transl (N, 3)` float32) into `contact`, `pen`, `sem`, `on_support (N,)`, in one compiled loop: the same
+    voxel per vertex, the same terms, summed in float64 (numpy summed the float32 lookups in float32)."""
+    spec, scene = ctx.scene.sdf.spec, ctx.scene
+    empty3 = np.zeros((0, 0, 0), np.uint8)
+    region = scene.sdf.region if scene.sdf.region is not None else empty3
+    allowed = ctx.allowed_label_ids.get(action, np.zeros(0, np.int64))
+    labels = scene.labels if scene.labels is not None and len(allowed) else np.zeros((0, 0, 0), np.int16)
+    lie = SUPPORT[action] == "bed"
+    bed = ctx.support_mask("bed", config) if lie else np.zeros((0, 0), bool)
+    ratio = 1.0 / max(config.w_semantic, 1e-9)
+    _candidate_terms(rotated, transl, np.asarray(yaw_of, np.int64), is_contact, spec.origin.astype(np.float32),
+                     np.float32(spec.voxel_m), scene.sdf.values, region, ctx.no_floor, labels,
+                     np.asarray(allowed, np.int64), bed, config.w_support * ratio, config.w_floating * ratio,
+                     float(config.lie_float_m), float(OUTSIDE_DEPTH_M), contact, pen, sem, on_support)
+
+
+@numba.njit(cache=True)
+def _candidate_terms(rotated, transl, yaw_of, is_contact, origin, voxel, values, region, no_floor, labels, allowed,
+                     bed, w_support, w_floating, lie_float_m, outside_depth_m, contact, pen, sem, on_support):
+    nx, ny, nz = values.shape
+    n_vert = rotated.shape[1]
+    use_region, use_labels, lie = region.size > 0, labels.size > 0, bed.size > 0
+    n_contact = 0
+    for s in range(n_vert):
+        n_contact += is_contact[s]
+    for n in range(transl.shape[0]):
+        y = yaw_of[n]
+        c_sum, p_sum, f_sum = 0.0, 0.0, 0.0
+        near, wrong, over = 0, 0, 0
+        for s in range(n_vert):
+            # the voxel nearest to the vertex, in float32 as numpy computes it
+            i = min(max(int(np.rint((rotated[y, s, 0] + transl[n, 0] - origin[0]) / voxel)), 0), nx - 1)
+            j = min(max(int(np.rint((rotated[y, s, 1] + transl[n, 1] - origin[1]) / voxel)), 0), ny - 1)
+            k = min(max(int(np.rint((rotated[y, s, 2] + transl[n, 2] - origin[2]) / voxel)), 0), nz - 1)
+            d = np.float64(values[i, j, k])
+            outside = region[i, j, k] == 2 if use_region else no_floor[i, j]
+            p_sum += outside_depth_m if outside else max(-d, 0.0)
+            if is_contact[s]:
+                c_sum += abs(d)
+                if use_labels and abs(d) < 0.05:
+                    near += 1
+                    lab = labels[i, j, k]
+                    hit = False
+                    for a in allowed:
+                        if lab == a:
+                            hit = True
+                            break
+                    wrong += not hit
+            if lie:
+                over += bed[i, j]
+                f_sum += max(d - lie_float_m, 0.0)
+        contact[n] = c_sum / max(n_contact, 1)
+        pen[n] = p_sum / n_vert
+        sem[n] = wrong / max(near, 1) if use_labels else 0.0
+        on_support[n] = over / n_vert if lie else 1.0
+        if lie:
+            sem[n] += w_support * (1.0 - on_support[n]) + w_floating * f_sum / n_vert
+
+
 def _combine(contact: np.ndarray, pen: np.ndarray, sem: np.ndarray, config: AnchorConfig) -> np.ndarray:
     return config.w_contact * contact + config.w_penetration * pen + config.w_semantic * sem
 
 
 def score_candidates(ctx: SceneContext, template: PoseTemplate, config: AnchorConfig,
                      target: np.ndarray | None = None) -> ScoredCandidates:
-    """Coarse POSA-like score of every candidate × yaw for one pose (inside `target` when given), vectorised
-    in large chunks."""
+    """Coarse POSA-like score of every candidate × yaw for one pose (inside `target` when given), in one compiled
+    pass (`_coarse_terms`)."""
     nodes, heights = candidate_nodes(ctx, template.action, config, target)
     yaws = yaw_angles(config.yaws)
     V = len(template.vertices)
     scored = np.union1d(np.arange(0, V, config.score_vertex_stride), template.contact)
     is_contact = np.isin(scored, template.contact)
-    C, Y, S = len(nodes), len(yaws), len(scored)
-    cc, yy = np.meshgrid(np.arange(C), np.arange(Y), indexing="ij")
-    cc, yy = cc.ravel(), yy.ravel()
+    C, Y = len(nodes), len(yaws)
+    yy = np.tile(np.arange(Y), C)  # the yaw of each candidate, candidates × yaws in C order
     contact, pen, sem, on = (np.empty(C * Y) for _ in range(4))
     rotated = np.einsum("yij,sj->ysi", rot_z(yaws), template.vertices[scored]).astype(np.float32)  # (Y, S, 3)
     transl = transl_for(template, nodes[:, None, :], np.broadcast_to(heights[:, None], (C, Y)), yaws[None, :],
                         config.contact_gap_m).reshape(C * Y, 3).astype(np.float32)
-    chunk = max(1, _CHUNK_POINTS // S)
-    for start in range(0, C * Y, chunk):
-        sl = slice(start, start + chunk)
-        pts = rotated[yy[sl]] + transl[sl, None, :]
-        contact[sl], pen[sl], sem[sl], on[sl], _ = _terms(ctx, pts, is_contact, template.action, False, config)
+    _coarse_terms(ctx, rotated, transl, yy, is_contact, template.action, config, contact, pen, sem, on)
     shape = (C, Y)
     contact, pen, sem, on = contact.reshape(shape), pen.reshape(shape), sem.reshape(shape), on.reshape(shape)
     score = _combine(contact, pen, sem, config)
@@ -412,10 +470,19 @@ def _pelvis_xy(cands: ScoredCandidates, flat_idx: np.ndarray, config: AnchorConf
 def _reachable_first(ctx: SceneContext, cands: ScoredCandidates, ranked: np.ndarray, short: np.ndarray,
                      exact: np.ndarray, penalty: np.ndarray, config: AnchorConfig,
                      reachable: Reachable) -> tuple[np.ndarray, np.ndarray]:
-    """The reachable part of the shortlist, or of the next windows of the ranking when it has none;
-    NoPlacementError when no candidate at all can be reached."""
-    keep = reachable(_pelvis_xy(cands, short, config))
-    if keep.any():
+    """The best `config.top_k` reachable candidates of the shortlist by exact score (checked best first, `top_k` at
+    a time: a check plans connectors, and the worse part of the shortlist is seldom needed), or the reachable part
+    of the next windows of the ranking when the shortlist has none; NoPlacementError when no candidate at all can
+    be reached."""
+    by_score = np.argsort(exact, kind="stable")
+    kept: list[np.ndarray] = []
+    for start in range(0, len(by_score), config.top_k):
+        chunk = by_score[start:start + config.top_k]
+        kept.append(chunk[reachable(_pelvis_xy(cands, short[chunk], config))])
+        if sum(len(k) for k in kept) >= config.top_k:
+            break
+    keep = np.sort(np.concatenate(kept)) if kept else np.zeros(0, np.int64)
+    if len(keep):
         return short[keep], exact[keep]
     seen = set(short.tolist())
     rest = np.array([i for i in ranked if i not in seen], dtype=np.int64)
