@@ -107,25 +107,26 @@ def main() -> None:
     with torch.no_grad():
         verts = body(*flat, vertex_ids=objective.vertex_ids).vertices.reshape(1, frames, -1, 3)
     objective.select_active(verts)
-    active = torch.gather(verts, 2, objective.active[..., None].expand(-1, -1, -1, 3))
     moving = verts.clone().requires_grad_()
     rows.append((f"jump term ({verts.shape[2]} vertices), compiled",
                  timed(lambda: losses.jump_loss(moving, objective.allowed_move).sum().backward())))
     rows.append(("jump term, autograd",
                  timed(lambda: losses.jump_loss_reference(moving, objective.allowed_move).sum().backward())))
-    for label, v, tol in (("subset", verts, objective.tolerance), ("active", active, objective.tolerance[objective.active])):
-        leaf = v.clone().requires_grad_()
+    for label, which in (("subset", None), ("active", objective.active)):
+        leaf = verts.clone().requires_grad_()
+        tol = objective.tolerance if which is None else objective.tolerance[which]
 
         def autograd_terms() -> None:
-            d = objective.sdf(leaf)
-            h = leaf[..., 2] - objective.ground(leaf[..., :2])
+            v = leaf if which is None else torch.gather(leaf, 2, which[..., None].expand(-1, -1, -1, 3))
+            d = objective.sdf(v)
+            h = v[..., 2] - objective.ground(v[..., :2])
             (optim.w_penetration * losses.penetration_loss(d, h, tol)
              + optim.w_support * losses.support_loss(d, h, optim.support_margin_m)).sum().backward()
 
         def compiled_terms() -> None:
-            pen, sup = objective._scene_terms(leaf, tol)
+            pen, sup = objective._scene_terms(leaf, which)
             (optim.w_penetration * pen + optim.w_support * sup).sum().backward()
-        name = f"SDF + ground + penetration + support, {label} ({v.shape[2]} per frame)"
+        name = f"SDF + ground + penetration + support, {label} ({tol.shape[-1]} per frame)"
         rows.append((f"{name}, compiled", timed(compiled_terms)))
         rows.append((f"{name}, autograd", timed(autograd_terms)))
     print(f"one Adam step on a completed motion of {frames} frames ({Path(args.scene).stem}, seed {args.seed}), "

@@ -563,6 +563,22 @@ def test_the_compiled_scene_terms_are_the_autograd_ones(sdf, scene) -> None:
     (fast,) = torch.autograd.grad(((10 * pen + 100 * sup) * weights).sum(), v)
     (slow,) = torch.autograd.grad(((10 * pen_ref + 100 * sup_ref) * weights).sum(), v)
     assert float((fast - slow).abs().max()) < 1e-4 * float(slow.abs().max())
+    # 12 active vertices per frame, read in place: as the autograd terms of the gathered vertices, gradients at
+    # the active vertices only (a vertex active twice in a frame counts twice)
+    active = torch.randint(0, 40, (2, 30, 12), generator=g)
+    active[0, 0, :2] = 5
+    pen, sup = fused.scene_terms(v, tolerance, lookup.numpy_arrays(torch.float32), ground.numpy_arrays(torch.float32),
+                                 0.02, active=active)
+    picked = torch.gather(v, 2, active[..., None].expand(-1, -1, -1, 3))
+    d, h = lookup(picked), picked[..., 2] - ground(picked[..., :2])
+    pen_ref = losses.penetration_loss(d, h, tolerance[active])
+    sup_ref = losses.support_loss(d, h, 0.02)
+    assert torch.allclose(pen, pen_ref, rtol=1e-5) and torch.allclose(sup, sup_ref, rtol=1e-4, atol=1e-9)
+    (fast,) = torch.autograd.grad(((10 * pen + 100 * sup) * weights).sum(), v)
+    (slow,) = torch.autograd.grad(((10 * pen_ref + 100 * sup_ref) * weights).sum(), v)
+    assert float((fast - slow).abs().max()) < 1e-4 * float(slow.abs().max())
+    untouched = torch.ones(2, 30, 40, dtype=torch.bool).scatter_(2, active, False)
+    assert float(fast[untouched].abs().max()) == 0.0 and float(slow.abs().max()) > 0
 
 
 def test_the_compiled_smoothing_is_the_torch_one() -> None:
@@ -577,6 +593,31 @@ def test_the_compiled_smoothing_is_the_torch_one() -> None:
         fast, slow = fused.smooth_in_time(x, kernel.numpy(), sources), smooth_in_time(x, kernel, segments)
         assert torch.allclose(fast, slow, rtol=1e-12, atol=1e-12)
         assert torch.autograd.gradcheck(lambda y: fused.smooth_in_time(y, kernel.numpy(), sources), (x,))
+
+
+def test_the_compiled_smoothness_term_is_the_autograd_one() -> None:
+    """Joints, pelvis and pose code with spikes past the input's accelerations, with and without joins."""
+    from scenemotion.optimize import losses
+
+    g = torch.Generator().manual_seed(5)
+    joints = (torch.randn(2, 30, 6, 3, generator=g, dtype=torch.float64) * 0.02).cumsum(1).requires_grad_()
+    transl = (torch.randn(2, 30, 3, generator=g, dtype=torch.float64) * 0.01).cumsum(1).requires_grad_()
+    pose = (torch.randn(2, 30, 12, generator=g, dtype=torch.float64) * 0.05).requires_grad_()
+    acc0 = torch.rand(2, 28, 6, generator=g, dtype=torch.float64) * 0.01
+    joined = torch.ones(29, dtype=torch.bool)
+    joined[[4, 17]] = False
+    for base, contiguous in ((None, None), (acc0, joined)):
+        fast = losses.smoothness_loss(joints, transl, pose, base, contiguous)
+        slow = losses.smoothness_loss_reference(joints, transl, pose, base, contiguous)
+        assert torch.allclose(fast, slow, rtol=1e-12)
+        spikes = losses.joint_acceleration(joints.detach()) - (0 if base is None else base) > losses.SPIKE_M
+        assert spikes.any()  # the spike term has work
+        grads = [torch.autograd.grad((x * torch.tensor([0.7, 1.3], dtype=x.dtype)).sum(), (joints, transl, pose))
+                 for x in (fast, slow)]
+        for a, b in zip(*grads):
+            assert torch.allclose(a, b, rtol=1e-9, atol=1e-12)
+        assert torch.autograd.gradcheck(lambda j, t, p: losses.smoothness_loss(j, t, p, base, contiguous),
+                                        (joints, transl, pose))
 
 
 def test_on_a_noisy_floor_millimetres_into_its_noise_give_the_steps_no_work(body, scene, sdf, clean_walk,

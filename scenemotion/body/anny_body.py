@@ -184,11 +184,22 @@ class AnnyBody(BodyModel):
 
     def _skin(self, rows: Tensor, joints_world: Tensor, vertex_ids: Tensor | None) -> BodyOutput:
         """Linear blend skinning of `vertex_ids` (all: None) from the rows `(B, 3, 4 J)` of `[G | t]`."""
-        skin_bind = self.skin_bind if vertex_ids is None else self.skin_bind[:, vertex_ids]  # (4 J, V)
+        skin_bind = self.skin_bind if vertex_ids is None else self._skin_bind_of(vertex_ids)  # (4 J, V)
         batch = rows.shape[0]
         # one GEMM over all states and joints: (3 B, 4 J) @ (4 J, V), rows (b, i), inner (j, k); wide V is fastest
         vertices = (rows.reshape(batch * 3, -1) @ skin_bind).reshape(batch, 3, -1).transpose(1, 2).contiguous()
         return BodyOutput(vertices=vertices, joints=joints_world)
+
+    def _skin_bind_of(self, vertex_ids: Tensor) -> Tensor:
+        """`skin_bind[:, vertex_ids]`, kept for the last `vertex_ids` tensor (an optimiser skins the same subset on
+        every step; the gather cost a fifth of the skinning). Held by reference, so a new tensor is a new key, and by
+        version, so is one changed in place."""
+        cached = getattr(self, "_skin_bind_cache", None)
+        if (cached is None or cached[0] is not vertex_ids or cached[1] != vertex_ids._version
+                or cached[2] is not self.skin_bind):
+            cached = (vertex_ids, vertex_ids._version, self.skin_bind, self.skin_bind[:, vertex_ids])
+            self._skin_bind_cache = cached
+        return cached[3]
 
     def _tree_transforms_torch(self, local: Tensor, root: Tensor, transl: Tensor) -> tuple[Tensor, Tensor]:
         """`kinematics.tree_transforms` in plain torch, level by level (any device; the tests' reference)."""

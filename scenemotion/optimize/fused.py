@@ -6,10 +6,11 @@ their per-operation overhead (docs/performance.md, "Throughput"):
   subtract, clamp, square and sum (and their backwards) cost 5.7 ms of a step, one loop each way 2.6 ms;
 - `scene_terms`: penetration and support — the SDF's trilinear lookup and its gradient (`GridSampleSDF`'s
   values), the ground map (`GroundHeight`), both terms — in one pass (7.6 → ~3 ms on the active vertices);
-- `smooth_in_time`: the residuals' Gaussian smoothing in time (2.5 → 0.9 ms).
+- `smooth_in_time`: the residuals' Gaussian smoothing in time (2.5 → 0.9 ms);
+- `smoothness_loss`: the second differences of joints, pelvis and pose code and the spike term (SMOOTH_MS).
 
 Their autograd versions (`losses.jump_loss_reference`, `losses.penetration_loss` and `losses.support_loss`,
-`motion.smooth_in_time`) are the references the tests compare against, and the path on other devices.
+`motion.smooth_in_time`, `losses.smoothness_loss_reference`) are the references the tests compare against, and the path on other devices.
 """
 
 from __future__ import annotations
@@ -89,6 +90,110 @@ def jump_loss(vertices: Tensor, allowed_m: Tensor) -> Tensor:
     return JumpLoss.apply(vertices, allowed_m)
 
 
+# ---- the smoothness term -------------------------------------------------------------------------------------
+
+@numba.njit(cache=True, error_model="numpy")
+def _smooth_loss_forward(joints, transl, pose, base, valid, denom, spike_m, spike_weight, out):
+    """`out (B,)`: `losses.smoothness_loss` — per frame triple the mean squared second difference of the joints, that
+    of the pelvis, the mean one of the pose code and the spike term, averaged over the `valid (T - 2,)` triples."""
+    n_seq, n_frames, n_joint = joints.shape[0], joints.shape[1], joints.shape[2]
+    n_code = pose.shape[2]
+    for b in range(n_seq):
+        total = 0.0
+        for m in range(n_frames - 2):
+            if valid[m] == 0.0:
+                continue
+            acc, spike = 0.0, 0.0
+            for j in range(n_joint):
+                sq = 0.0
+                for c in range(3):
+                    a = joints[b, m + 2, j, c] - 2.0 * joints[b, m + 1, j, c] + joints[b, m, j, c]
+                    sq += a * a
+                acc += sq
+                e = max(np.sqrt(sq) - base[b, m, j] - spike_m, 0.0)
+                spike += e * e
+            root = 0.0
+            for c in range(3):
+                a = transl[b, m + 2, c] - 2.0 * transl[b, m + 1, c] + transl[b, m, c]
+                root += a * a
+            code = 0.0
+            for d in range(n_code):
+                a = pose[b, m + 2, d] - 2.0 * pose[b, m + 1, d] + pose[b, m, d]
+                code += a * a
+            total += valid[m] * (acc / n_joint + root + code / n_code + spike_weight * spike)
+        out[b] = total / denom
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _smooth_loss_backward(joints, transl, pose, base, valid, denom, spike_m, spike_weight, g_out, g_joints,
+                          g_transl, g_pose):
+    """The gradients of joints, pelvis and pose code from that of `_smooth_loss_forward`'s output: each second
+    difference's gradient goes to its three frames with weights 1, −2, 1."""
+    n_seq, n_frames, n_joint = joints.shape[0], joints.shape[1], joints.shape[2]
+    n_code = pose.shape[2]
+    g_joints[:] = 0.0
+    g_transl[:] = 0.0
+    g_pose[:] = 0.0
+    for b in range(n_seq):
+        for m in range(n_frames - 2):
+            scale = g_out[b] * valid[m] / denom
+            if scale == 0.0:
+                continue
+            for j in range(n_joint):
+                a0 = joints[b, m + 2, j, 0] - 2.0 * joints[b, m + 1, j, 0] + joints[b, m, j, 0]
+                a1 = joints[b, m + 2, j, 1] - 2.0 * joints[b, m + 1, j, 1] + joints[b, m, j, 1]
+                a2 = joints[b, m + 2, j, 2] - 2.0 * joints[b, m + 1, j, 2] + joints[b, m, j, 2]
+                norm = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+                e = max(norm - base[b, m, j] - spike_m, 0.0)
+                w = scale * (2.0 / n_joint + (spike_weight * 2.0 * e / norm if e > 0.0 else 0.0))
+                for c, a in ((0, a0), (1, a1), (2, a2)):
+                    g = w * a
+                    g_joints[b, m + 2, j, c] += g
+                    g_joints[b, m + 1, j, c] -= 2.0 * g
+                    g_joints[b, m, j, c] += g
+            for c in range(3):
+                g = scale * 2.0 * (transl[b, m + 2, c] - 2.0 * transl[b, m + 1, c] + transl[b, m, c])
+                g_transl[b, m + 2, c] += g
+                g_transl[b, m + 1, c] -= 2.0 * g
+                g_transl[b, m, c] += g
+            for d in range(n_code):
+                g = scale * 2.0 / n_code * (pose[b, m + 2, d] - 2.0 * pose[b, m + 1, d] + pose[b, m, d])
+                g_pose[b, m + 2, d] += g
+                g_pose[b, m + 1, d] -= 2.0 * g
+                g_pose[b, m, d] += g
+
+
+class SmoothnessLoss(torch.autograd.Function):
+    """`losses.smoothness_loss` of `joints (B, T, J, 3)`, `transl (B, T, 3)`, `pose (B, T, D)` (T >= 3), with the
+    input's joint accelerations `base (B, T − 2, J)` and the frame triples that count `valid (T − 2,)` (float 0/1)
+    as constants, differentiable in the first three."""
+
+    @staticmethod
+    def forward(ctx, joints: Tensor, transl: Tensor, pose: Tensor, base: Tensor, valid: Tensor, spike_m: float,
+                spike_weight: float):
+        arrays = tuple(x.detach().to(joints.dtype).contiguous().numpy() for x in (joints, transl, pose, base))
+        valid_np = valid.detach().to(torch.float64).contiguous().numpy()
+        denom = max(float(valid_np.sum()), 1.0)
+        out = torch.empty(joints.shape[0], dtype=joints.dtype)
+        _smooth_loss_forward(*arrays, valid_np, denom, spike_m, spike_weight, out.numpy())
+        ctx.saved = (arrays, valid_np, denom, spike_m, spike_weight)
+        return out
+
+    @staticmethod
+    def backward(ctx, g_out: Tensor):
+        arrays, valid, denom, spike_m, spike_weight = ctx.saved
+        grads = tuple(torch.empty(x.shape, dtype=torch.from_numpy(x).dtype) for x in arrays[:3])
+        _smooth_loss_backward(*arrays, valid, denom, spike_m, spike_weight,
+                              g_out.to(torch.float64).contiguous().numpy(), *(g.numpy() for g in grads))
+        return (*grads, None, None, None, None)
+
+
+def smoothness_loss(joints: Tensor, transl: Tensor, pose: Tensor, base: Tensor, valid: Tensor, spike_m: float,
+                    spike_weight: float) -> Tensor:
+    """`(B,)` the smoothness term (`losses.smoothness_loss`), compiled (see `SmoothnessLoss`)."""
+    return SmoothnessLoss.apply(joints, transl, pose, base, valid, float(spike_m), float(spike_weight))
+
+
 # ---- the scene terms: SDF, ground, penetration and support in one pass ---------------------------------------
 
 @numba.njit(cache=True, error_model="numpy")
@@ -102,11 +207,14 @@ def _ground_at(heights, g_origin, cell, default_z, px, py):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _scene_terms(verts, tolerance, values, origin, voxel, heights, g_origin, cell, default_z, margin, softness,
-                 pen, sup, g_verts, want_grad):
-    """Per sequence the penetration and support terms (`losses.penetration_loss`, `losses.support_loss`) of
-    `verts (B, T, M, 3)`, and with `want_grad` their per-vertex gradients `g_verts (2, B, T, M, 3)`."""
-    n_seq, n_frames, n_vert = verts.shape[0], verts.shape[1], verts.shape[2]
+def _scene_terms(verts, active, tolerance, values, origin, voxel, heights, g_origin, cell, default_z, margin,
+                 softness, pen, sup, g_verts, want_grad):
+    """Per sequence the penetration and support terms (`losses.penetration_loss`, `losses.support_loss`) of the
+    vertices `active (B, T, M)` (indices into K; empty: all K) of `verts (B, T, K, 3)`, whose tolerances are
+    `tolerance (K,)`, and with `want_grad` their gradients `g_verts (2, B, T, M, 3)`, per active vertex."""
+    n_seq, n_frames = verts.shape[0], verts.shape[1]
+    use_active = active.size > 0
+    n_vert = active.shape[2] if use_active else verts.shape[2]
     sdf = np.empty(n_vert)
     grad = np.empty((n_vert, 3))
     height = np.empty(n_vert)
@@ -118,7 +226,8 @@ def _scene_terms(verts, tolerance, values, origin, voxel, heights, g_origin, cel
             frame_pen = 0.0
             lowest = np.inf
             for m in range(n_vert):
-                px, py, pz = verts[b, t, m, 0], verts[b, t, m, 1], verts[b, t, m, 2]
+                k = active[b, t, m] if use_active else m
+                px, py, pz = verts[b, t, k, 0], verts[b, t, k, 1], verts[b, t, k, 2]
                 s, gx, gy, gz = sdf_and_gradient(values, origin, voxel, px, py, pz)
                 h = pz - _ground_at(heights, g_origin, cell, default_z, px, py)
                 sdf[m], height[m] = s, h
@@ -126,7 +235,7 @@ def _scene_terms(verts, tolerance, values, origin, voxel, heights, g_origin, cel
                 depth = max(-h, 0.0)
                 scene = 0.0
                 if h >= 0.0:
-                    scene = max(-s - tolerance[b, t, m], 0.0)
+                    scene = max(-s - tolerance[k], 0.0)
                 depth += scene
                 frame_pen += depth * depth
                 if want_grad:  # d (depth^2) / d vertex
@@ -171,32 +280,51 @@ def _scene_terms(verts, tolerance, values, origin, voxel, heights, g_origin, cel
         sup[b] = sup_total / n_frames
 
 
+@numba.njit(cache=True, error_model="numpy")
+def _vertex_grads(g, active, w_pen, w_sup, out):
+    """`out (B, T, K, 3)`: the active vertices' gradients `g (2, B, T, M, 3)` weighted per sequence by `w_pen`,
+    `w_sup (B,)` and added at their vertex `active (B, T, M)` (empty: vertex m); 0 at the others."""
+    out[:] = 0.0
+    use_active = active.size > 0
+    for b in range(g.shape[1]):
+        for t in range(g.shape[2]):
+            for m in range(g.shape[3]):
+                k = active[b, t, m] if use_active else m
+                for c in range(3):
+                    out[b, t, k, c] += w_pen[b] * g[0, b, t, m, c] + w_sup[b] * g[1, b, t, m, c]
+
+
 class SceneTerms(torch.autograd.Function):
-    """`(penetration (B,), support (B,))` of `losses.penetration_loss` and `losses.support_loss` for vertices
-    `(B, T, M, 3)` against a `GridSampleSDF` and a `GroundHeight`, differentiable in the vertices."""
+    """`(penetration (B,), support (B,))` of `losses.penetration_loss` and `losses.support_loss` for the vertices
+    `active (B, T, M)` (indices into K, or None: all) of `verts (B, T, K, 3)`, whose penetration tolerances are
+    `tolerance (K,)`, against a `GridSampleSDF` and a `GroundHeight`; differentiable in `verts`. Reading the active
+    vertices here, not from a gathered copy, spares the gather and its backward's scatter into a zeroed copy of
+    every vertex."""
 
     @staticmethod
-    def forward(ctx, verts: Tensor, tolerance: Tensor, sdf_arrays: tuple, ground_arrays: tuple, margin: float,
-                softness: float):
+    def forward(ctx, verts: Tensor, tolerance: Tensor, active: Tensor | None, sdf_arrays: tuple, ground_arrays: tuple,
+                margin: float, softness: float):
         v = verts.detach().contiguous().numpy()
-        tol = np.ascontiguousarray(np.broadcast_to(tolerance.detach().to(verts.dtype).numpy(), v.shape[:3]))
-        n_seq = v.shape[0]
+        tol = np.ascontiguousarray(np.broadcast_to(tolerance.detach().to(verts.dtype).numpy(), v.shape[2:3]))
+        idx = (active.detach().to(torch.int64).contiguous().numpy() if active is not None
+               else np.zeros((0, 0, 0), np.int64))
+        n_seq, n_act = v.shape[0], idx.shape[2] if active is not None else v.shape[2]
         pen, sup = np.empty(n_seq, v.dtype), np.empty(n_seq, v.dtype)
         want = verts.requires_grad
-        g = np.empty((2, *v.shape), v.dtype) if want else np.empty((2, 1, 1, 1, 3), v.dtype)
-        _scene_terms(v, tol, *sdf_arrays, *ground_arrays, margin, softness, pen, sup, g, want)
-        ctx.grads = g
+        g = np.empty((2, n_seq, v.shape[1], n_act, 3), v.dtype) if want else np.empty((2, 1, 1, 1, 3), v.dtype)
+        _scene_terms(v, idx, tol, *sdf_arrays, *ground_arrays, margin, softness, pen, sup, g, want)
+        ctx.saved = (g, idx, v.shape)
         return torch.from_numpy(pen), torch.from_numpy(sup)
 
     @staticmethod
     def backward(ctx, g_pen: Tensor | None, g_sup: Tensor | None):
-        g = torch.from_numpy(ctx.grads)
-        n_frames = g.shape[2]
-        out = torch.zeros(g.shape[1:], dtype=g.dtype)
-        for weights, part in ((g_pen, g[0]), (g_sup, g[1])):
-            if weights is not None:
-                out += part * (weights.to(g.dtype) / n_frames)[:, None, None, None]
-        return out, None, None, None, None, None
+        g, idx, shape = ctx.saved
+        n_frames = shape[1]
+        weights = [np.zeros(shape[0]) if w is None else (w.detach().to(torch.float64) / n_frames).numpy()
+                   for w in (g_pen, g_sup)]
+        out = np.empty(shape, g.dtype)
+        _vertex_grads(g, idx, weights[0], weights[1], out)
+        return torch.from_numpy(out), None, None, None, None, None, None
 
 
 def scene_arrays(sdf: Any, dtype: torch.dtype) -> tuple | None:
@@ -208,9 +336,9 @@ def scene_arrays(sdf: Any, dtype: torch.dtype) -> tuple | None:
 
 
 def scene_terms(verts: Tensor, tolerance: Tensor, sdf_arrays: tuple, ground_arrays: tuple, margin: float,
-                softness: float = 0.002) -> tuple[Tensor, Tensor]:
+                softness: float = 0.002, active: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Penetration and support terms `(B,)` each, compiled (see `SceneTerms`)."""
-    return SceneTerms.apply(verts, tolerance, sdf_arrays, ground_arrays, float(margin), float(softness))
+    return SceneTerms.apply(verts, tolerance, active, sdf_arrays, ground_arrays, float(margin), float(softness))
 
 
 # ---- the residuals' smoothing in time -------------------------------------------------------------------------

@@ -94,7 +94,8 @@ def foot_points(vertices: Tensor, left: Tensor, right: Tensor) -> tuple[Tensor, 
     `centroid (..., 2, 3)` (x, y, z means) and `lowest_z (..., 2)`, feet in the order left, right.
     The centroid moves with the foot as a whole; the lowest z is what rests on the ground.
     """
-    feet = [vertices[..., left, :], vertices[..., right, :]]
+    both = vertices[..., torch.cat([left, right]), :]  # one gather: its backward fills one (..., K, 3) zero tensor
+    feet = both.split([len(left), len(right)], dim=-2)
     centroid = torch.stack([f.mean(-2) for f in feet], -2)
     lowest = torch.stack([f[..., 2].amin(-1) for f in feet], -1)
     return centroid, lowest
@@ -225,6 +226,19 @@ def smoothness_loss(joints: Tensor, transl: Tensor, pose: Tensor, acc0: Tensor |
     0 for fewer than 3 frames. `contiguous (T - 1,)` bool (as `foot_skate_loss`): only second differences over
     three consecutive frames of the motion count.
     """
+    if joints.shape[1] < 3:
+        return joints.new_zeros(joints.shape[0])
+    if joints.device.type == "cpu" and joints.dtype in (torch.float32, torch.float64):  # one loop each way
+        base = acc0 if acc0 is not None else joints.new_zeros(joints.shape[0], joints.shape[1] - 2, joints.shape[2])
+        valid = (torch.ones(joints.shape[1] - 2, dtype=torch.bool) if contiguous is None
+                 else contiguous[1:] & contiguous[:-1])
+        return fused.smoothness_loss(joints, transl, pose, base, valid, SPIKE_M, SPIKE_WEIGHT)
+    return smoothness_loss_reference(joints, transl, pose, acc0, contiguous)
+
+
+def smoothness_loss_reference(joints: Tensor, transl: Tensor, pose: Tensor, acc0: Tensor | None = None,
+                              contiguous: Tensor | None = None) -> Tensor:
+    """`smoothness_loss` through autograd (any device; the compiled one's reference)."""
     if joints.shape[1] < 3:
         return joints.new_zeros(joints.shape[0])
     acc = _second_difference(joints)

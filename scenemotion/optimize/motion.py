@@ -220,11 +220,7 @@ class MotionObjective:
         if refresh:
             self.select_active(verts)
         ground_z = self.ground(centroid[..., :2])
-        scene_verts, tolerance = verts, self.tolerance
-        if self.active is not None and not full:
-            scene_verts = torch.gather(verts, 2, self.active[..., None].expand(-1, -1, -1, 3))
-            tolerance = self.tolerance[self.active]
-        penetration, support = self._scene_terms(scene_verts, tolerance)
+        penetration, support = self._scene_terms(verts, None if full else self.active)
         return {
             "foot_contact": losses.foot_contact_loss(lowest, ground_z, self.stance),
             "foot_skate": losses.foot_skate_loss(centroid, self.stance, self.fps, self.contiguous),
@@ -237,14 +233,20 @@ class MotionObjective:
             "anchor": losses.anchor_loss(pose, orient, transl, self.pose0, self.orient0, self.transl0, self.anchors),
         }
 
-    def _scene_terms(self, verts: Tensor, tolerance: Tensor) -> tuple[Tensor, Tensor]:
-        """Penetration and support `(B,)` of `verts (B, T, M, 3)`: compiled in one pass (`fused.scene_terms`) on
-        the CPU with a `GridSampleSDF`, else through autograd (`losses.penetration_loss`, `losses.support_loss`)."""
+    def _scene_terms(self, verts: Tensor, active: Tensor | None) -> tuple[Tensor, Tensor]:
+        """Penetration and support `(B,)` of the vertices `active (B, T, M)` (positions in the subset; None: all)
+        of `verts (B, T, K, 3)`: compiled in one pass (`fused.scene_terms`) on the CPU with a `GridSampleSDF`, else
+        through autograd (`losses.penetration_loss`, `losses.support_loss`) on the gathered vertices."""
         if self._compiled_scene is None:
             sdf_arrays = fused.scene_arrays(self.sdf, verts.dtype) if verts.device.type == "cpu" else None
             self._compiled_scene = (sdf_arrays, self.ground.numpy_arrays(verts.dtype)) if sdf_arrays else ()
         if self._compiled_scene and verts.dtype in (torch.float32, torch.float64):
-            return fused.scene_terms(verts, tolerance, *self._compiled_scene, self.config.support_margin_m)
+            return fused.scene_terms(verts, self.tolerance, *self._compiled_scene, self.config.support_margin_m,
+                                     active=active)
+        tolerance = self.tolerance
+        if active is not None:
+            verts = torch.gather(verts, 2, active[..., None].expand(-1, -1, -1, 3))
+            tolerance = self.tolerance[active]
         sdf, height = self.sdf(verts), verts[..., 2] - self.ground(verts[..., :2])
         return (losses.penetration_loss(sdf, height, tolerance),
                 losses.support_loss(sdf, height, self.config.support_margin_m))
