@@ -37,8 +37,10 @@ def _jump_forward(v, allowed, out):
                 dx = v[b, t + 1, k, 0] - v[b, t, k, 0]
                 dy = v[b, t + 1, k, 1] - v[b, t, k, 1]
                 dz = v[b, t + 1, k, 2] - v[b, t, k, 2]
-                e = max(np.sqrt(dx * dx + dy * dy + dz * dz) - allowed[b, t, k], 0.0)
-                total += e * e
+                sq, a = dx * dx + dy * dy + dz * dz, allowed[b, t, k]
+                if sq > a * a:  # past the allowance (most moves are not: no square root for them)
+                    e = max(np.sqrt(sq) - a, 0.0)
+                    total += e * e
         out[b] = total / (n_frames - 1)
 
 
@@ -54,8 +56,11 @@ def _jump_backward(v, allowed, g_out, g_v):
                 dx = v[b, t + 1, k, 0] - v[b, t, k, 0]
                 dy = v[b, t + 1, k, 1] - v[b, t, k, 1]
                 dz = v[b, t + 1, k, 2] - v[b, t, k, 2]
-                d = np.sqrt(dx * dx + dy * dy + dz * dz)
-                w = scale * max(d - allowed[b, t, k], 0.0) / max(d, 1e-30)  # 0 unless past the allowance
+                sq, a = dx * dx + dy * dy + dz * dz, allowed[b, t, k]
+                if not sq > a * a:  # not past the allowance: no gradient
+                    continue
+                d = np.sqrt(sq)
+                w = scale * max(d - a, 0.0) / max(d, 1e-30)
                 g_v[b, t + 1, k, 0] += w * dx
                 g_v[b, t + 1, k, 1] += w * dy
                 g_v[b, t + 1, k, 2] += w * dz
@@ -220,6 +225,7 @@ def _scene_terms(verts, active, tolerance, values, origin, voxel, heights, g_ori
     height = np.empty(n_vert)
     gap = np.empty(n_vert)
     gap_from_sdf = np.empty(n_vert, np.bool_)
+    weight = np.empty(n_vert)
     for b in range(n_seq):
         pen_total, sup_total = 0.0, 0.0
         for t in range(n_frames):
@@ -257,13 +263,14 @@ def _scene_terms(verts, active, tolerance, values, origin, voxel, heights, g_ori
             # soft minimum of the gaps: -softness * log(sum exp(-gap / softness)), shifted by the minimum
             total = 0.0
             for m in range(n_vert):
-                total += np.exp(-(gap[m] - lowest) / softness)
+                weight[m] = np.exp(-(gap[m] - lowest) / softness)
+                total += weight[m]
             nearest = lowest - softness * np.log(total)
             excess = max(nearest - margin, 0.0)
             sup_total += excess * excess
             if want_grad:
                 for m in range(n_vert):
-                    w = 2.0 * excess * np.exp(-(gap[m] - lowest) / softness) / total
+                    w = 2.0 * excess * weight[m] / total  # 0 for the whole frame when it is held (most are)
                     g_verts[1, b, t, m, 0] = 0.0
                     g_verts[1, b, t, m, 1] = 0.0
                     g_verts[1, b, t, m, 2] = 0.0

@@ -27,6 +27,7 @@ from scenemotion.config import DEFAULT_MOTION_OPTIM, MotionOptimConfig
 from scenemotion.errors import BodyInputError, ConfigError
 from scenemotion.geometry.floor import FloorMaps
 from scenemotion.geometry.sdf_torch import TorchSDF
+from scenemotion.geometry.trilinear import trilinear_points
 from scenemotion.optimize.footplant import anchor_pin, plant_feet
 from scenemotion.optimize.losses import GridSampleSDF, GroundHeight, as_ground
 from scenemotion.optimize.retime import retime
@@ -184,7 +185,7 @@ class MotionObjective:
         `WINDOW_SKATE_MPS` (between two stance frames, both count). The other terms start at 0."""
         centroid, lowest, verts = self._initial
         noise = WINDOW_NOISE_ALLOWANCE * self.ground.roughness_m()
-        sdf, height = self.sdf(verts), verts[..., 2] - self.ground(verts[..., :2])
+        sdf, height = self._sdf_values(verts), verts[..., 2] - self.ground(verts[..., :2])
         deep = losses.penetration_depth(sdf, height, self.tolerance).amax(-1) > max(self.config.window_depth_m, noise)
         floating = torch.minimum(sdf.clamp_min(0.0), height.clamp_min(0.0)).amin(-1) > WINDOW_GAP_M
         off = (((lowest - self.ground(centroid[..., :2])).abs() > max(WINDOW_FOOT_GAP_M, noise)) & self.stance).any(-1)
@@ -209,7 +210,7 @@ class MotionObjective:
             return
         with torch.no_grad():
             v = verts.detach()
-            gap = torch.minimum(self.sdf(v) + self.tolerance, v[..., 2] - self.ground(v[..., :2]))
+            gap = torch.minimum(self._sdf_values(v) + self.tolerance, v[..., 2] - self.ground(v[..., :2]))
             self.active = torch.topk(gap, m, dim=-1, largest=False, sorted=False).indices
 
     def terms(self, pose: Tensor, orient: Tensor, transl: Tensor, refresh: bool = False,
@@ -233,14 +234,31 @@ class MotionObjective:
             "anchor": losses.anchor_loss(pose, orient, transl, self.pose0, self.orient0, self.transl0, self.anchors),
         }
 
+    def _compiled(self, verts: Tensor) -> tuple:
+        """The arrays the compiled scene lookups read (`fused.scene_terms`): `(sdf arrays, ground arrays)` on the
+        CPU with a `GridSampleSDF` and float vertices, else `()`."""
+        if self._compiled_scene is None:
+            sdf_arrays = fused.scene_arrays(self.sdf, verts.dtype) if verts.device.type == "cpu" else None
+            self._compiled_scene = (sdf_arrays, self.ground.numpy_arrays(verts.dtype)) if sdf_arrays else ()
+        return self._compiled_scene if verts.dtype in (torch.float32, torch.float64) else ()
+
+    def _sdf_values(self, verts: Tensor) -> Tensor:
+        """The scene's SDF at `verts (..., 3)` without gradient: the compiled lookup where there is one (the same
+        interpolant as the `GridSampleSDF`), else the SDF module."""
+        compiled = self._compiled(verts)
+        if not compiled:
+            return self.sdf(verts)
+        values, origin, voxel = compiled[0]
+        flat = verts.detach().reshape(-1, 3).contiguous().numpy()
+        out = np.empty(len(flat))
+        trilinear_points(values, np.asarray(origin, np.float64), voxel, flat, out, np.empty((0, 3)), False)
+        return torch.from_numpy(out).to(verts.dtype).reshape(verts.shape[:-1])
+
     def _scene_terms(self, verts: Tensor, active: Tensor | None) -> tuple[Tensor, Tensor]:
         """Penetration and support `(B,)` of the vertices `active (B, T, M)` (positions in the subset; None: all)
         of `verts (B, T, K, 3)`: compiled in one pass (`fused.scene_terms`) on the CPU with a `GridSampleSDF`, else
         through autograd (`losses.penetration_loss`, `losses.support_loss`) on the gathered vertices."""
-        if self._compiled_scene is None:
-            sdf_arrays = fused.scene_arrays(self.sdf, verts.dtype) if verts.device.type == "cpu" else None
-            self._compiled_scene = (sdf_arrays, self.ground.numpy_arrays(verts.dtype)) if sdf_arrays else ()
-        if self._compiled_scene and verts.dtype in (torch.float32, torch.float64):
+        if self._compiled(verts):
             return fused.scene_terms(verts, self.tolerance, *self._compiled_scene, self.config.support_margin_m,
                                      active=active)
         tolerance = self.tolerance
