@@ -26,7 +26,9 @@ STAGES = ("preprocess", "anchors", "planning", "completion", "optimisation", "ex
 #: completion 2, export 2: frames labelled with the transitions; skinned motion.glb, room.glb, motion.bvh
 #: completion 3, optimisation 2: features no training motion varies at their training value, and held
 #: export 3: report.json gains unsupported_frames
-STAGE_VERSIONS = {"preprocess": 2, "anchors": 1, "planning": 1, "completion": 3, "optimisation": 2, "export": 3}
+#: anchors 2, optimisation 3 (issue 19): the anchors' L-BFGS through the compiled kinematics and their coarse scores
+#: summed in float64 (other anchors for some seeds); the Adam steps only on the frames that need work, noise-aware
+STAGE_VERSIONS = {"preprocess": 2, "anchors": 2, "planning": 1, "completion": 3, "optimisation": 3, "export": 3}
 
 
 def scene_id_of(scene: str | Path) -> str:
