@@ -257,7 +257,8 @@ def _terms(ctx: SceneContext, points: np.ndarray, is_contact: np.ndarray, action
     that are not over the bed / sofa (a body lying across the bed's end, half in the air); `on_support` is
     the share that is (1 for other actions), and a lie candidate needs `lie_min_on_support` of it.
 
-    Coarse (`exact=False`): the nearest SDF voxel; exact: trilinear. The floor maps share the SDF
+    Coarse (`exact=False`): the nearest SDF voxel (`score_candidates` runs its compiled twin, `_coarse_terms`; this
+    is that one's reference); exact: trilinear. The floor maps share the SDF
     grid's x/y samples, so the voxel index also gives the floor-map cell.
     """
     spec = ctx.scene.sdf.spec

@@ -7,10 +7,12 @@ their per-operation overhead (docs/performance.md, "Throughput"):
 - `scene_terms`: penetration and support — the SDF's trilinear lookup and its gradient (`GridSampleSDF`'s
   values), the ground map (`GroundHeight`), both terms — in one pass (7.6 → ~3 ms on the active vertices);
 - `smooth_in_time`: the residuals' Gaussian smoothing in time (2.5 → 0.9 ms);
-- `smoothness_loss`: the second differences of joints, pelvis and pose code and the spike term (SMOOTH_MS).
+- `smoothness_loss`: the second differences of joints, pelvis and pose code and the spike term (3.5 → 1.5 ms at
+  313 frames).
 
 Their autograd versions (`losses.jump_loss_reference`, `losses.penetration_loss` and `losses.support_loss`,
-`motion.smooth_in_time`, `losses.smoothness_loss_reference`) are the references the tests compare against, and the path on other devices.
+`motion.smooth_in_time`, `losses.smoothness_loss_reference`) are the references the tests compare against, and the
+path on other devices.
 """
 
 from __future__ import annotations

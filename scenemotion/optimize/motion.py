@@ -26,8 +26,8 @@ from scenemotion.body.base import BodyModel
 from scenemotion.config import DEFAULT_MOTION_OPTIM, MotionOptimConfig
 from scenemotion.errors import BodyInputError, ConfigError
 from scenemotion.geometry.floor import FloorMaps
+from scenemotion.geometry.sdf import trilinear
 from scenemotion.geometry.sdf_torch import TorchSDF
-from scenemotion.geometry.trilinear import trilinear_points
 from scenemotion.optimize.footplant import anchor_pin, plant_feet
 from scenemotion.optimize.losses import GridSampleSDF, GroundHeight, as_ground
 from scenemotion.optimize.retime import retime
@@ -249,18 +249,15 @@ class MotionObjective:
         if not compiled:
             return self.sdf(verts)
         values, origin, voxel = compiled[0]
-        flat = verts.detach().reshape(-1, 3).contiguous().numpy()
-        out = np.empty(len(flat))
-        trilinear_points(values, np.asarray(origin, np.float64), voxel, flat, out, np.empty((0, 3)), False)
-        return torch.from_numpy(out).to(verts.dtype).reshape(verts.shape[:-1])
+        return torch.from_numpy(trilinear(values, origin, voxel, verts.detach().numpy())[0]).to(verts.dtype)
 
     def _scene_terms(self, verts: Tensor, active: Tensor | None) -> tuple[Tensor, Tensor]:
         """Penetration and support `(B,)` of the vertices `active (B, T, M)` (positions in the subset; None: all)
         of `verts (B, T, K, 3)`: compiled in one pass (`fused.scene_terms`) on the CPU with a `GridSampleSDF`, else
         through autograd (`losses.penetration_loss`, `losses.support_loss`) on the gathered vertices."""
-        if self._compiled(verts):
-            return fused.scene_terms(verts, self.tolerance, *self._compiled_scene, self.config.support_margin_m,
-                                     active=active)
+        compiled = self._compiled(verts)
+        if compiled:
+            return fused.scene_terms(verts, self.tolerance, *compiled, self.config.support_margin_m, active=active)
         tolerance = self.tolerance
         if active is not None:
             verts = torch.gather(verts, 2, active[..., None].expand(-1, -1, -1, 3))
